@@ -35,7 +35,7 @@ from solver.crossval import holdout_reprojection
 from solver.linear import solve_linear
 from solver.opencv_methods import ALL_METHODS, opencv_solve
 from solver.problem import HandEyeProblem, Intrinsics, Sample, TargetSpec
-from solver.refine import refine
+from solver.refine import NoiseModel, refine
 from solver.synthetic import (
     default_intrinsics,
     default_target,
@@ -66,8 +66,9 @@ SYSTEMATIC_FRACTION = 0.3
 
 def realistic_benchmark_scene(setup: str, rng: np.random.Generator,
                               levels: tuple[float, float, float] | None = None):
-    """A synthetic scene; noise ``levels`` (px, deg, m) or, if None, drawn from
-    the realistic ranges (0.1-0.3 px, 0.01-0.05 deg, 0.05-0.5 mm per axis)."""
+    """A synthetic scene and its noise levels (px, deg, m): ``levels`` or, if
+    None, drawn from the realistic ranges (0.1-0.3 px, 0.01-0.05 deg,
+    0.05-0.5 mm per axis)."""
     intr, target = default_intrinsics(), default_target()
     X, Y = default_unknowns(setup, rng)
     n = int(rng.integers(15, 21))
@@ -76,7 +77,7 @@ def realistic_benchmark_scene(setup: str, rng: np.random.Generator,
         levels = (float(rng.uniform(0.1, 0.3)), float(rng.uniform(0.01, 0.05)),
                   float(rng.uniform(0.05e-3, 0.5e-3)))
     px, deg, m = levels
-    return make_scene(
+    scene = make_scene(
         setup, intr, target, X, Y, poses,
         pixel_noise_px=px,
         robot_rot_noise_rad=float(np.radians(deg)),
@@ -84,6 +85,19 @@ def realistic_benchmark_scene(setup: str, rng: np.random.Generator,
         systematic_fraction=SYSTEMATIC_FRACTION,
         rng=rng,
     )
+    return scene, levels
+
+
+BOUND = "reference: MLE, true noise scales"
+
+
+def known_noise_options(levels: tuple[float, float, float]) -> SolveOptions:
+    """The maximum-likelihood solve given the true noise scales (no estimation,
+    no robust loss, no prior choice): an estimator no method can beat by much
+    on these scenes, shown as the attainable floor."""
+    px, deg, m = levels
+    return SolveOptions(robot_prior="estimated", estimate_noise=False, loss="linear",
+                        noise=NoiseModel(px, float(np.radians(deg)), m))
 
 
 def _fmt_row(name: str, cells: list[str], width: int = 36) -> str:
@@ -92,16 +106,16 @@ def _fmt_row(name: str, cells: list[str], width: int = 36) -> str:
 
 def synthetic_table(n_scenes: int, seed: int = 0) -> None:
     """Median errors per method, setup and noise regime; prints the tables."""
-    methods = list(OURS) + [f"opencv {m}" for m in ALL_METHODS]
+    methods = list(OURS) + [BOUND] + [f"opencv {m}" for m in ALL_METHODS]
     summary = []
     for regime, levels in REGIMES.items():
         for setup in ("eye_to_hand", "eye_in_hand"):
             errs: dict[str, list[tuple[float, float, float, float]]] = {m: [] for m in methods}
             for k in range(n_scenes):
-                scene = realistic_benchmark_scene(
+                scene, drawn = realistic_benchmark_scene(
                     setup, np.random.default_rng(seed + 1000 + k), levels)
                 pr = scene.problem
-                for name, opts in OURS.items():
+                for name, opts in {**OURS, BOUND: known_noise_options(drawn)}.items():
                     res = calibrate(pr, opts)
                     errs[name].append(transform_error(res.X, scene.X_true)
                                       + transform_error(res.Y, scene.Y_true))
@@ -121,15 +135,18 @@ def synthetic_table(n_scenes: int, seed: int = 0) -> None:
             best_r = min(cv_names, key=lambda m: med[m][0])
             ours = med["ours: default (robot prior by CV)"]
             vce = med["ours: refined, robot noise (VCE)"]
+            bound = med[BOUND]
             summary.append((setup, regime, ours[1] / med[best_t][1], vce[1] / med[best_t][1],
-                            best_t.split()[1], ours[0] / med[best_r][0],
-                            vce[0] / med[best_r][0], best_r.split()[1]))
-    print("\nours / best OpenCV method (median camera error X; < 1 is better)")
-    print(_fmt_row("setup, regime", ["trans dflt", "trans VCE", "best", "rot dflt", "rot VCE",
-                                     "best"], width=56))
-    for setup, regime, td, tv, bt, rd, rv, br in summary:
-        print(_fmt_row(f"{setup}, {regime}", [f"{td:.2f}x", f"{tv:.2f}x", bt, f"{rd:.2f}x",
-                                              f"{rv:.2f}x", br], width=56))
+                            bound[1] / med[best_t][1], best_t.split()[1],
+                            ours[0] / med[best_r][0], vce[0] / med[best_r][0],
+                            best_r.split()[1]))
+    print("\nours / best OpenCV method (median camera error X; < 1 is better; 'trans MLE' is "
+          "the reference solve with the true noise scales)")
+    print(_fmt_row("setup, regime", ["trans dflt", "trans VCE", "trans MLE", "best", "rot dflt",
+                                     "rot VCE", "best"], width=56))
+    for setup, regime, td, tv, tb, bt, rd, rv, br in summary:
+        print(_fmt_row(f"{setup}, {regime}", [f"{td:.2f}x", f"{tv:.2f}x", f"{tb:.2f}x", bt,
+                                              f"{rd:.2f}x", f"{rv:.2f}x", br], width=56))
 
 
 def timing_table(n_samples: int = 30, repeats: int = 5) -> None:

@@ -17,10 +17,11 @@ Observations and their noise scales (standard deviations):
 - with ``refine_intrinsics``, a loose prior holding the intrinsics near their
   start values (:func:`intrinsics_prior_sigma`).
 
-All residuals are whitened by their scale and minimised under a robust loss
-(on whitened residuals): damped Gauss-Newton on the block normal equations,
-polished by ``scipy.optimize.least_squares`` with the analytic sparse
-Jacobian (see :func:`refine`). The three scales are estimated from the data by variance
+All residuals are whitened by their scale and minimised, the corners under a
+robust loss (on whitened residuals), the priors quadratically: damped
+Gauss-Newton on the block normal equations, polished by
+``scipy.optimize.least_squares`` with the analytic sparse Jacobian (see
+:func:`refine`). The three scales are estimated from the data by variance
 component estimation (Förstner): after each solve, for each group ``g`` the
 weighted square sum ``Ω_g`` is compared with its redundancy
 ``r_g = Σ (1 - h_jj)`` (``h`` the leverages of the group's rows) and the group
@@ -395,6 +396,60 @@ def _loss_weights(r: Array, loss: str, f_scale: float) -> Array:
     raise ValueError(f"unknown loss {loss!r}; expected linear, soft_l1, huber, cauchy or arctan")
 
 
+def _row_weights(b: _Bundle, r: Array, loss: str, f_scale: float) -> Array:
+    """IRLS weights of every row: the robust loss acts on the corner rows only.
+
+    The priors (robot corrections, intrinsics) stay quadratic: a sample whose
+    reported pose is far off is found by the outlier check on its reprojection
+    with the reported pose, and a robust prior would only cost efficiency.
+    """
+    w = np.ones(len(r))
+    w[: b.m_pix] = _loss_weights(r[: b.m_pix], loss, f_scale)
+    return w
+
+
+def _row_cost(b: _Bundle, r: Array, loss: str, f_scale: float) -> float:
+    """Cost of the rows: robust on the corners, quadratic on the priors."""
+    return _robust_cost(r[: b.m_pix], loss, f_scale) + 0.5 * float(np.sum(r[b.m_pix :] ** 2))
+
+
+def _pixel_only_loss(b: _Bundle, loss: str):
+    """A ``least_squares`` loss callable: ``loss`` on the corner rows, linear on the rest."""
+    if loss == "linear":
+        return "linear"
+
+    def rho(z: Array) -> Array:
+        out = np.empty((3, len(z)))
+        out[0], out[1], out[2] = z, 1.0, 0.0
+        zp = z[: b.m_pix]
+        if loss == "soft_l1":
+            t = 1.0 + zp
+            out[0, : b.m_pix] = 2.0 * (np.sqrt(t) - 1.0)
+            out[1, : b.m_pix] = t**-0.5
+            out[2, : b.m_pix] = -0.5 * t**-1.5
+        elif loss == "huber":
+            big = zp > 1.0
+            sq = np.sqrt(np.maximum(zp, 1e-300))
+            out[0, : b.m_pix] = np.where(big, 2.0 * sq - 1.0, zp)
+            out[1, : b.m_pix] = np.where(big, 1.0 / sq, 1.0)
+            out[2, : b.m_pix] = np.where(big, -0.5 / (sq * np.maximum(zp, 1e-300)), 0.0)
+        elif loss == "cauchy":
+            t = 1.0 + zp
+            out[0, : b.m_pix] = np.log1p(zp)
+            out[1, : b.m_pix] = 1.0 / t
+            out[2, : b.m_pix] = -1.0 / t**2
+        elif loss == "arctan":
+            t = 1.0 + zp**2
+            out[0, : b.m_pix] = np.arctan(zp)
+            out[1, : b.m_pix] = 1.0 / t
+            out[2, : b.m_pix] = -2.0 * zp / t**2
+        else:
+            raise ValueError(f"unknown loss {loss!r}")
+        return out
+
+    return rho
+
+
 def gaussian_efficiency(loss: str, f_scale: float) -> float:
     """``E[rho'(r^2/f^2) r^2]`` for ``r ~ N(0, 1)``: the weighted square sum a
     unit-variance Gaussian residual contributes on average (1 for ``linear``)."""
@@ -517,7 +572,8 @@ def _scipy_solve(b: _Bundle, p: Array, sig: dict[str, float], loss: str, f_scale
             fun(x)
         return cache["J"]
 
-    sol = least_squares(fun, p, jac=jac, method="trf", loss=loss, f_scale=f_scale,
+    sol = least_squares(fun, p, jac=jac, method="trf", loss=_pixel_only_loss(b, loss),
+                        f_scale=f_scale,
                         x_scale="jac", tr_solver="lsmr", max_nfev=max_nfev)
     return sol.x, int(sol.nfev)
 
@@ -526,17 +582,17 @@ def _gauss_newton(b: _Bundle, p: Array, sig: dict[str, float], loss: str, f_scal
                   iterations: int) -> tuple[Array, int]:
     """A few damped IRLS Gauss-Newton steps (block Schur solve); never raises the cost."""
     r, Jg, Jl = b.evaluate(p, sig, True)
-    cost = _robust_cost(r, loss, f_scale)
+    cost = _row_cost(b, r, loss, f_scale)
     nfev = 1
     lam = 1e-6
     for _ in range(iterations):
-        w = _loss_weights(r, loss, f_scale)
+        w = _row_weights(b, r, loss, f_scale)
         step = _normal(b, r, Jg, Jl, w, sig, damping=lam, want_lev=False).step
         while True:
             q = p + step
             r_new = b.evaluate(q, sig, False)[0]
             nfev += 1
-            c_new = _robust_cost(r_new, loss, f_scale)
+            c_new = _row_cost(b, r_new, loss, f_scale)
             if c_new <= cost or lam > 1e3:
                 break
             lam *= 10.0
@@ -632,8 +688,9 @@ def refine(
     b = _Bundle(setup, T_base_flange, points_target_m, corners_px, intrinsics, X0, Y0,
                 model_robot_noise, refine_intrinsics)
     sig = (noise or NoiseModel()).as_groups()
-    kappa = gaussian_efficiency(loss, f_scale)
     groups = b.groups()
+    kappa = np.ones(b.m)
+    kappa[: b.m_pix] = gaussian_efficiency(loss, f_scale)
     p, nfev = np.zeros(b.n_params), 0
     if iterate:
         p, nfev = _gauss_newton(b, p, sig, loss, f_scale, iterations=max_iterations)
@@ -644,12 +701,12 @@ def refine(
         for _ in range(max_vce_iterations):
             rounds += 1
             r, Jg, Jl = b.evaluate(p, sig, True)
-            w = _loss_weights(r, loss, f_scale)
+            w = _row_weights(b, r, loss, f_scale)
             lev = _normal(b, r, Jg, Jl, w, sig).lev
             factors = {}
             for name, rows in groups.items():
                 red[name] = float(np.sum(1.0 - lev[rows]))
-                omega = float(np.sum(w[rows] * r[rows] ** 2)) / kappa
+                omega = float(np.sum(w[rows] * r[rows] ** 2 / kappa[rows]))
                 factors[name] = omega / red[name] if red[name] > 1e-6 else 1.0
             if all(abs(f - 1.0) < vce_tol or (f < 1.0 and sig[name] <= _FLOORS[name])
                    for name, f in factors.items()):
@@ -664,11 +721,11 @@ def refine(
         p, k = _scipy_solve(b, p, sig, loss, f_scale, max_nfev)
         nfev += k
     r, Jg, Jl = b.evaluate(p, sig, True)
-    w = _loss_weights(r, loss, f_scale)
+    w = _row_weights(b, r, loss, f_scale)
     norm = _normal(b, r, Jg, Jl, w, sig)
     for name, rows in groups.items():
         red[name] = float(np.sum(1.0 - norm.lev[rows]))
-    vf = float(np.sum(w * r**2)) / kappa / max(b.m - b.n_params, 1)
+    vf = float(np.sum(w * r**2 / kappa)) / max(b.m - b.n_params, 1)
     X, Y, _, intr = b.state(p)
     corr = b.split(p)[2]
     out_noise = NoiseModel.from_groups(sig)
@@ -716,7 +773,7 @@ def sandwich_covariance(
         p = np.zeros(b.n_params)
         p[b.n_glob :] = np.asarray(corrections, dtype=float).ravel()
         r, Jg, Jl = b.evaluate(p, sig_fit, True)
-        w = _loss_weights(r, loss, f_scale)
+        w = _row_weights(b, r, loss, f_scale)
         nm = _normal(b, r, Jg, Jl, w, sig_fit, want_lev=False)
         rp = slice(b.m_pix, b.m_pix + b.m_pri)
         pd2 = (b.prior_diag(sig_fit) ** 2 * w[rp]).reshape(b.n, 6)

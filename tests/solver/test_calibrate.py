@@ -169,8 +169,9 @@ def test_per_sample_quality_reports_the_chain_residual_of_each_sample():
     assert all(0 < q.reprojection_rms_px < 5 for q in res.per_sample)
 
 
-def test_a_weaker_robot_prior_rejects_no_sample_the_estimated_noise_accepts():
-    scene = realistic_scene("eye_in_hand", 10, np.random.default_rng(7))
+@pytest.mark.parametrize("seed", [8, 12])
+def test_a_weaker_robot_prior_rejects_no_sample_the_estimated_noise_accepts(seed):
+    scene = realistic_scene("eye_in_hand", 10, np.random.default_rng(seed))
     accepted = calibrate(scene.problem, SolveOptions(robot_prior="estimated"))
     res = calibrate(scene.problem, SolveOptions(prior_selection_min_z=0.0))
     assert accepted.samples_rejected == []

@@ -13,6 +13,9 @@ from solver.refine import (
     _Bundle,
     _loss_weights,
     _normal,
+    _pixel_only_loss,
+    _robust_cost,
+    _row_weights,
     gaussian_efficiency,
     refine,
     se3_exp_many,
@@ -86,6 +89,28 @@ def test_block_normal_equations_match_the_dense_solution(robot):
     np.testing.assert_allclose(blocks.cov_gg, Ninv[: b.n_glob, : b.n_glob], rtol=1e-6,
                                atol=1e-18)
     np.testing.assert_allclose(blocks.lev, np.sum((A @ Ninv) * A, axis=1), atol=1e-9)
+
+
+def test_the_robust_loss_weights_corner_rows_only():
+    b = _bundle("eye_to_hand", True, False)
+    r = np.full(b.m, 50.0)
+    w = _row_weights(b, r, "soft_l1", 3.0)
+    assert np.all(w[: b.m_pix] < 0.1)
+    assert np.all(w[b.m_pix :] == 1.0)
+
+
+@pytest.mark.parametrize("loss", ["soft_l1", "huber", "cauchy", "arctan"])
+def test_the_least_squares_loss_callable_matches_the_cost_and_its_derivatives(loss):
+    b = _bundle("eye_in_hand", True, False)
+    z = np.random.default_rng(4).uniform(0.0, 9.0, size=b.m)
+    rho = _pixel_only_loss(b, loss)(z)
+    pix = slice(0, b.m_pix)
+    np.testing.assert_allclose(0.5 * rho[0, pix].sum(), _robust_cost(np.sqrt(z[pix]), loss, 1.0))
+    np.testing.assert_array_equal(rho[0, b.m_pix :], z[b.m_pix :])
+    h = 1e-6
+    up, dn = _pixel_only_loss(b, loss)(z + h), _pixel_only_loss(b, loss)(z - h)
+    np.testing.assert_allclose(rho[1], (up[0] - dn[0]) / (2 * h), rtol=1e-5, atol=1e-8)
+    np.testing.assert_allclose(rho[2], (up[1] - dn[1]) / (2 * h), rtol=1e-4, atol=1e-6)
 
 
 def test_gaussian_efficiency_is_one_for_least_squares_and_below_for_robust_losses():
