@@ -2,9 +2,17 @@
 
 For both built-in cells (``configs/sim.yaml`` eye-to-hand and
 ``configs/sim-eye-in-hand.yaml`` eye-in-hand) the planner is asked, from the
-config's guesses, for N = 6, 10 and 15 stations; the baseline draws N (and 2N)
-stations at random from the planner's own pool of feasible candidates (reachable
-on the home branch, safe, target robustly in view). Each set gets
+config's guesses, for N = 6, 10 and 15 stations. The baselines:
+
+- ``random`` (N) and ``random 2N``: stations a user might jog to — random
+  reachable, safe views with the whole target in the image (same margin and
+  distance band as the planner) at any tilt up to the planner's largest
+  (:data:`VISIBLE_TILT_DEG`, so fronto-parallel views included);
+- ``pool 2N``: 2N stations drawn from the planner's own feasible candidates
+  (tilted 15-45 deg, on the home branch), a harder reference that isolates
+  the selection from the candidate design.
+
+Each set gets
 
 - the planner's predicted 1-sigma (RMS over the axes, camera X and target Y), and
 - the actual error of a full solve: every station is observed with the TRUE
@@ -22,16 +30,18 @@ greedy selection alone).
 Run by hand::
 
     .venv/bin/python benchmarks/planning.py [--trials 4] [--synthetic-trials 30] [--no-solve]
+        [--jobs 2]
 
 The synthetic-corner table checks the planner's information model (same noise
 as modelled) with many trials; the rendered table is the real pipeline
-(fewer trials: about 25 s per trial and cell).
+(fewer trials: about 35 s per trial and cell on one core).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import multiprocessing
 import statistics
 import sys
 import time
@@ -139,25 +149,66 @@ def _rms(values: list[float]) -> float:
     return float(np.sqrt(np.mean(np.square(values)))) if values else float("nan")
 
 
-def compare(cell: Cell, trials: int, mode: str | None) -> list[dict]:
+VISIBLE_TILT_DEG = (0.0, 45.0)
+"""Tilt range of the random baseline: any view up to the planner's largest tilt."""
+
+
+def visible_pool(request: PlanRequest, seed: int) -> np.ndarray:
+    """Flange poses ``(K, 4, 4)`` of random reachable, safe views with the whole
+    target in the image (the request's margin and distance band), at any tilt
+    in :data:`VISIBLE_TILT_DEG`: the stations a user might jog to."""
+    r = dataclasses.replace(request, tilt_band_deg=VISIBLE_TILT_DEG, seed=10_000 + seed,
+                            n_candidates=2 * request.n_candidates)
+    return generate_candidates(r).T_base_flange
+
+
+def trial_sets(cell: Cell, trial: int) -> list[tuple[int, str, list[np.ndarray]]]:
+    """Station sets of one trial: planned N, random visible N and 2N, and 2N
+    drawn from the planner's own feasible pool, for every N in :data:`SIZES`."""
+    rng = np.random.default_rng(2000 + trial)
+    pool = generate_candidates(dataclasses.replace(cell.request, seed=trial)).T_base_flange
+    visible = visible_pool(cell.request, trial)
+    sets: list[tuple[int, str, list[np.ndarray]]] = []
+    for n in SIZES:
+        plan = plan_poses(dataclasses.replace(cell.request, n_poses=n, seed=trial))
+        sets.append((n, "planned", [p.T_base_flange for p in plan.poses]))
+        for m, method, src in ((n, "random", visible), (2 * n, "random 2N", visible),
+                               (2 * n, "pool 2N", pool)):
+            if m <= len(src):
+                sets.append((n, method, list(src[rng.choice(len(src), m, replace=False)])))
+    return sets
+
+
+def run_trial(args: tuple[Cell, int, str | None]) -> list[tuple[int, str, int, dict, tuple | None]]:
+    """Predicted sigma and (unless ``mode`` is None) solve error of every set of one trial."""
+    cell, trial, mode = args
+    shooter = Shooter(cell, np.random.default_rng(1000 + trial), mode or "synthetic")
+    out = []
+    for n, method, stations in trial_sets(cell, trial):
+        pred = predicted_sigma(cell.request, stations)
+        err = shooter.solve_errors(stations) if mode is not None else None
+        out.append((n, method, len(stations), pred, err))
+    return out
+
+
+METHOD_ORDER = {"planned": 0, "random": 1, "random 2N": 2, "pool 2N": 3}
+
+
+def compare(cell: Cell, trials: int, mode: str | None, jobs: int = 1) -> list[dict]:
     """Rows of predicted sigma and actual error per station set; ``mode`` None: no solve."""
+    work = [(cell, t, mode) for t in range(trials)]
+    if jobs > 1:
+        with multiprocessing.Pool(jobs) as pool:
+            results = pool.map(run_trial, work)
+    else:
+        results = [run_trial(w) for w in work]
     rows: dict[tuple[int, str], dict] = {}
-    for trial in range(trials):
-        rng = np.random.default_rng(1000 + trial)
-        shooter = Shooter(cell, rng, mode or "synthetic")
-        pool = generate_candidates(dataclasses.replace(cell.request, seed=trial)).T_base_flange
-        sets: list[tuple[int, str, list[np.ndarray]]] = []
-        for n in SIZES:
-            plan = plan_poses(dataclasses.replace(cell.request, n_poses=n, seed=trial))
-            sets.append((n, "planned", [p.T_base_flange for p in plan.poses]))
-            for m, method in ((n, "random"), (2 * n, "random 2N")):
-                sets.append((n, method, list(pool[rng.choice(len(pool), m, replace=False)])))
-        for n, method, stations in sets:
-            row = rows.setdefault((n, method), {"method": method, "n": len(stations),
-                                                "base": n, "pred": [], "err": [], "failed": 0})
-            row["pred"].append(predicted_sigma(cell.request, stations))
+    for result in results:
+        for n, method, size, pred, err in result:
+            row = rows.setdefault((n, method), {"method": method, "n": size, "base": n,
+                                                "pred": [], "err": [], "failed": 0})
+            row["pred"].append(pred)
             if mode is not None:
-                err = shooter.solve_errors(stations)
                 if err is None:
                     row["failed"] += 1
                 else:
@@ -173,7 +224,7 @@ def compare(cell: Cell, trials: int, mode: str | None) -> list[dict]:
                      pred["target_rotation_deg_1sigma"], pred["target_translation_mm_1sigma"]),
             "err": tuple(_rms(list(err[:, i] / ROOT3)) for i in range(4)),
         })
-    return sorted(out, key=lambda r: (r["base"], r["n"], r["method"] != "planned"))
+    return sorted(out, key=lambda r: (r["base"], METHOD_ORDER[r["method"]]))
 
 
 def timing(cell: Cell, repeats: int = 5) -> tuple[float, float, int]:
@@ -198,7 +249,8 @@ def timing(cell: Cell, repeats: int = 5) -> tuple[float, float, int]:
     return statistics.median(whole), statistics.median(select), len(cands)
 
 
-def print_table(title: str, cells: list[Cell], trials: int, mode: str | None) -> None:
+def print_table(title: str, cells: list[Cell], trials: int, mode: str | None,
+                jobs: int = 1) -> None:
     head = (f"{'setup':<12} {'stations':<15} {'pred X deg':>10} {'pred X mm':>9} "
             f"{'err X deg':>9} {'err X mm':>8} {'pred Y deg':>10} {'pred Y mm':>9} "
             f"{'err Y deg':>9} {'err Y mm':>8} {'fail':>4}")
@@ -207,7 +259,7 @@ def print_table(title: str, cells: list[Cell], trials: int, mode: str | None) ->
     print(head)
     print("-" * len(head))
     for cell in cells:
-        for row in compare(cell, trials, mode):
+        for row in compare(cell, trials, mode, jobs):
             p, e = row["pred"], row["err"]
             label = f"{row['method']} ({row['n']})"
             print(f"{cell.name:<12} {label:<15} {p[0]:>10.4f} {p[1]:>9.3f} {e[0]:>9.4f} "
@@ -222,14 +274,15 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--synthetic-trials", type=int, default=30,
                     help="trials with synthetic (Gaussian) corners")
     ap.add_argument("--no-solve", action="store_true", help="predicted sigma only")
+    ap.add_argument("--jobs", type=int, default=1, help="trials run in parallel processes")
     args = ap.parse_args(argv)
     cells = [load_cell(p) for p in CONFIGS]
     if args.no_solve:
-        print_table("predicted only", cells, args.trials, None)
+        print_table("predicted only", cells, args.trials, None, args.jobs)
     else:
-        print_table("synthetic corners", cells, args.synthetic_trials, "synthetic")
+        print_table("synthetic corners", cells, args.synthetic_trials, "synthetic", args.jobs)
         if args.trials > 0:
-            print_table("rendered images", cells, args.trials, "rendered")
+            print_table("rendered images", cells, args.trials, "rendered", args.jobs)
     print(f"{'setup':<12} {'feasible':>8} {'plan 15 of 2000 [s]':>20} {'greedy selection [s]':>21}")
     for cell in cells:
         whole, select, feasible = timing(cell)

@@ -109,7 +109,7 @@ class SolveOptions:
     estimate_noise: bool = True
     min_axis_spread_deg: float = 2.0
     robot_prior: str = "auto"
-    min_samples_for_selection: int = 5
+    min_samples_for_selection: int = 6
     prior_selection_min_z: float | None = None
     robot_accuracy_mm: float = 0.0
     robot_accuracy_deg: float = 0.0
@@ -298,29 +298,43 @@ class PriorSelection:
     cv_rms_px: dict[float, float]
 
 
+LOG_Z_SHARE = 0.5
+"""Share of ``min_z`` a weaker prior must also reach on the per-view log error ratios."""
+
+
 def choose_prior_factor(per_view_mse: dict[float, Array], min_z: float = 1.0) -> float:
     """The robot-prior factor to use given each candidate's held-out per-view
     mean squared errors (same views in the same order for every candidate).
 
     The largest factor is the reference (the estimated noise). Another factor
-    qualifies when its paired improvement over the reference is at least
-    ``min_z`` standard errors; of those, the largest within one standard error
-    of the best qualifying one is returned.
+    qualifies when it predicts the held-out views better by both of two paired
+    tests: its mean improvement of the squared error is at least ``min_z``
+    standard errors, and its mean log error ratio at least ``LOG_Z_SHARE *
+    min_z``. The first weighs views by their error, as the held-out RMS does;
+    the second counts every view alike, so that a fit which predicts the badly
+    predicted views a little better while making well predicted views many
+    times worse (a fluke of few views, seen on synthetic scenes) does not
+    qualify. Of the qualifying factors, the largest within one standard error
+    of the best is returned.
     """
     reference = max(per_view_mse)
     n = len(per_view_mse[reference])
+    floor = 1e-12 * max(float(np.max(v)) for v in per_view_mse.values()) + 1e-300
+    mse = {lam: np.asarray(v, dtype=float) for lam, v in per_view_mse.items()}
+    log_mse = {lam: np.log(v + floor) for lam, v in mse.items()}
 
-    def z_better(lam: float, than: float) -> float:
-        d = np.asarray(per_view_mse[than]) - np.asarray(per_view_mse[lam])
+    def z(values: dict[float, Array], lam: float, than: float) -> float:
+        d = values[than] - values[lam]
         se = float(np.std(d, ddof=1) / np.sqrt(n)) if n > 1 else 0.0
         return float(np.mean(d) / se) if se > 0 else 0.0
 
     qualifying = [lam for lam in per_view_mse
-                  if lam != reference and z_better(lam, reference) >= min_z]
+                  if lam != reference and z(mse, lam, reference) >= min_z
+                  and z(log_mse, lam, reference) >= LOG_Z_SHARE * min_z]
     if not qualifying:
         return reference
-    best = min(qualifying, key=lambda lam: float(np.mean(per_view_mse[lam])))
-    return max(lam for lam in qualifying if z_better(best, lam) <= 1.0)
+    best = min(qualifying, key=lambda lam: float(np.mean(mse[lam])))
+    return max(lam for lam in qualifying if z(mse, best, lam) <= 1.0)
 
 
 def select_robot_prior(

@@ -196,6 +196,15 @@ def test_prior_factor_drops_when_a_weaker_prior_predicts_clearly_better():
     assert choose_prior_factor(per_view) == 0.3
 
 
+def test_prior_factor_ignores_a_fit_that_wins_on_large_errors_but_ruins_small_ones():
+    ref = np.array([10.0, 8.0, 0.2, 3.0, 6.0, 5.0])
+    fluke = ref * np.array([0.5, 0.37, 13.1, 1.01, 0.82, 0.94])
+    per_view = {1.0: ref, 0.0: fluke}
+    paired = ref - fluke
+    assert paired.mean() / (paired.std(ddof=1) / np.sqrt(6)) > 1.0
+    assert choose_prior_factor(per_view) == 1.0
+
+
 def test_worst_outlier_ignores_ordinary_spread_and_flags_a_gross_value():
     ordinary = np.array([0.30, 0.34, 0.28, 0.41, 0.36, 0.31, 0.29, 0.38])
     assert worst_outlier(ordinary) is None
