@@ -380,20 +380,37 @@ class _Bundle:
         return out
 
 
+def _rho(z: Array, loss: str) -> Array:
+    """``(3, m)``: scipy's robust loss ``rho(z)`` and its first two derivatives, ``z = r^2``."""
+    z = np.asarray(z, dtype=float)
+    out = np.empty((3,) + z.shape)
+    if loss == "linear":
+        out[0], out[1], out[2] = z, 1.0, 0.0
+    elif loss == "soft_l1":
+        t = 1.0 + z
+        out[0], out[1], out[2] = 2.0 * (np.sqrt(t) - 1.0), t**-0.5, -0.5 * t**-1.5
+    elif loss == "huber":
+        big = z > 1.0
+        zs = np.maximum(z, 1e-300)
+        sq = np.sqrt(zs)
+        out[0] = np.where(big, 2.0 * sq - 1.0, z)
+        out[1] = np.where(big, 1.0 / sq, 1.0)
+        out[2] = np.where(big, -0.5 / (sq * zs), 0.0)
+    elif loss == "cauchy":
+        t = 1.0 + z
+        out[0], out[1], out[2] = np.log1p(z), 1.0 / t, -1.0 / t**2
+    elif loss == "arctan":
+        t = 1.0 + z**2
+        out[0], out[1], out[2] = np.arctan(z), 1.0 / t, -2.0 * z / t**2
+    else:
+        raise ValueError(
+            f"unknown loss {loss!r}; expected linear, soft_l1, huber, cauchy or arctan")
+    return out
+
+
 def _loss_weights(r: Array, loss: str, f_scale: float) -> Array:
     """IRLS weights ``rho'(z)`` of scipy's robust losses, ``z = (r/f)^2``."""
-    z = (np.asarray(r) / f_scale) ** 2
-    if loss == "linear":
-        return np.ones_like(z)
-    if loss == "soft_l1":
-        return 1.0 / np.sqrt(1.0 + z)
-    if loss == "huber":
-        return np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1e-300)))
-    if loss == "cauchy":
-        return 1.0 / (1.0 + z)
-    if loss == "arctan":
-        return 1.0 / (1.0 + z**2)
-    raise ValueError(f"unknown loss {loss!r}; expected linear, soft_l1, huber, cauchy or arctan")
+    return _rho((np.asarray(r) / f_scale) ** 2, loss)[1]
 
 
 def _row_weights(b: _Bundle, r: Array, loss: str, f_scale: float) -> Array:
@@ -419,32 +436,8 @@ def _pixel_only_loss(b: _Bundle, loss: str):
         return "linear"
 
     def rho(z: Array) -> Array:
-        out = np.empty((3, len(z)))
-        out[0], out[1], out[2] = z, 1.0, 0.0
-        zp = z[: b.m_pix]
-        if loss == "soft_l1":
-            t = 1.0 + zp
-            out[0, : b.m_pix] = 2.0 * (np.sqrt(t) - 1.0)
-            out[1, : b.m_pix] = t**-0.5
-            out[2, : b.m_pix] = -0.5 * t**-1.5
-        elif loss == "huber":
-            big = zp > 1.0
-            sq = np.sqrt(np.maximum(zp, 1e-300))
-            out[0, : b.m_pix] = np.where(big, 2.0 * sq - 1.0, zp)
-            out[1, : b.m_pix] = np.where(big, 1.0 / sq, 1.0)
-            out[2, : b.m_pix] = np.where(big, -0.5 / (sq * np.maximum(zp, 1e-300)), 0.0)
-        elif loss == "cauchy":
-            t = 1.0 + zp
-            out[0, : b.m_pix] = np.log1p(zp)
-            out[1, : b.m_pix] = 1.0 / t
-            out[2, : b.m_pix] = -1.0 / t**2
-        elif loss == "arctan":
-            t = 1.0 + zp**2
-            out[0, : b.m_pix] = np.arctan(zp)
-            out[1, : b.m_pix] = 1.0 / t
-            out[2, : b.m_pix] = -2.0 * zp / t**2
-        else:
-            raise ValueError(f"unknown loss {loss!r}")
+        out = _rho(z, "linear")
+        out[:, : b.m_pix] = _rho(z[: b.m_pix], loss)
         return out
 
     return rho
@@ -543,18 +536,7 @@ def _intr_leverage(b: _Bundle, cov_gg: Array, w: Array) -> Array:
 
 
 def _robust_cost(r: Array, loss: str, f_scale: float) -> float:
-    z = (r / f_scale) ** 2
-    if loss == "linear":
-        rho = z
-    elif loss == "soft_l1":
-        rho = 2.0 * (np.sqrt(1.0 + z) - 1.0)
-    elif loss == "huber":
-        rho = np.where(z <= 1.0, z, 2.0 * np.sqrt(z) - 1.0)
-    elif loss == "cauchy":
-        rho = np.log1p(z)
-    else:
-        rho = np.arctan(z)
-    return float(0.5 * f_scale**2 * np.sum(rho))
+    return float(0.5 * f_scale**2 * np.sum(_rho((r / f_scale) ** 2, loss)[0]))
 
 
 def _scipy_solve(b: _Bundle, p: Array, sig: dict[str, float], loss: str, f_scale: float,
