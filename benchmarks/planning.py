@@ -30,7 +30,7 @@ greedy selection alone).
 Run by hand::
 
     .venv/bin/python benchmarks/planning.py [--trials 4] [--synthetic-trials 30] [--no-solve]
-        [--jobs 2]
+        [--jobs 2] [--robot-prior estimated]
 
 The synthetic-corner table checks the planner's information model (same noise
 as modelled) with many trials; the rendered table is the real pipeline
@@ -107,8 +107,10 @@ class Shooter:
     request's robot noise.
     """
 
-    def __init__(self, cell: Cell, rng: np.random.Generator, mode: str):
+    def __init__(self, cell: Cell, rng: np.random.Generator, mode: str,
+                 robot_prior: str = "auto"):
         self.cell, self.rng, self.mode = cell, rng, mode
+        self.options = SolveOptions(robot_prior=robot_prior)
         self.cache: dict[bytes, Sample] = {}
         self.ids, self.points = target_points(cell.request.target)
 
@@ -138,7 +140,7 @@ class Shooter:
         samples = [dataclasses.replace(self.sample(T), index=i) for i, T in enumerate(stations)]
         problem = HandEyeProblem(r.setup, samples, r.intrinsics, r.target)
         try:
-            res = calibrate(problem, SolveOptions())
+            res = calibrate(problem, self.options)
         except CalibrationError:
             return None
         c = self.cell
@@ -179,10 +181,11 @@ def trial_sets(cell: Cell, trial: int) -> list[tuple[int, str, list[np.ndarray]]
     return sets
 
 
-def run_trial(args: tuple[Cell, int, str | None]) -> list[tuple[int, str, int, dict, tuple | None]]:
+def run_trial(args: tuple[Cell, int, str | None, str]
+              ) -> list[tuple[int, str, int, dict, tuple | None]]:
     """Predicted sigma and (unless ``mode`` is None) solve error of every set of one trial."""
-    cell, trial, mode = args
-    shooter = Shooter(cell, np.random.default_rng(1000 + trial), mode or "synthetic")
+    cell, trial, mode, robot_prior = args
+    shooter = Shooter(cell, np.random.default_rng(1000 + trial), mode or "synthetic", robot_prior)
     out = []
     for n, method, stations in trial_sets(cell, trial):
         pred = predicted_sigma(cell.request, stations)
@@ -194,9 +197,10 @@ def run_trial(args: tuple[Cell, int, str | None]) -> list[tuple[int, str, int, d
 METHOD_ORDER = {"planned": 0, "random": 1, "random 2N": 2, "pool 2N": 3}
 
 
-def compare(cell: Cell, trials: int, mode: str | None, jobs: int = 1) -> list[dict]:
+def compare(cell: Cell, trials: int, mode: str | None, jobs: int = 1,
+            robot_prior: str = "auto") -> list[dict]:
     """Rows of predicted sigma and actual error per station set; ``mode`` None: no solve."""
-    work = [(cell, t, mode) for t in range(trials)]
+    work = [(cell, t, mode, robot_prior) for t in range(trials)]
     if jobs > 1:
         with multiprocessing.Pool(jobs) as pool:
             results = pool.map(run_trial, work)
@@ -250,7 +254,7 @@ def timing(cell: Cell, repeats: int = 5) -> tuple[float, float, int]:
 
 
 def print_table(title: str, cells: list[Cell], trials: int, mode: str | None,
-                jobs: int = 1) -> None:
+                jobs: int = 1, robot_prior: str = "auto") -> None:
     head = (f"{'setup':<12} {'stations':<15} {'pred X deg':>10} {'pred X mm':>9} "
             f"{'err X deg':>9} {'err X mm':>8} {'pred Y deg':>10} {'pred Y mm':>9} "
             f"{'err Y deg':>9} {'err Y mm':>8} {'fail':>4}")
@@ -259,7 +263,7 @@ def print_table(title: str, cells: list[Cell], trials: int, mode: str | None,
     print(head)
     print("-" * len(head))
     for cell in cells:
-        for row in compare(cell, trials, mode, jobs):
+        for row in compare(cell, trials, mode, jobs, robot_prior):
             p, e = row["pred"], row["err"]
             label = f"{row['method']} ({row['n']})"
             print(f"{cell.name:<12} {label:<15} {p[0]:>10.4f} {p[1]:>9.3f} {e[0]:>9.4f} "
@@ -275,14 +279,19 @@ def main(argv: list[str]) -> int:
                     help="trials with synthetic (Gaussian) corners")
     ap.add_argument("--no-solve", action="store_true", help="predicted sigma only")
     ap.add_argument("--jobs", type=int, default=1, help="trials run in parallel processes")
+    ap.add_argument("--robot-prior", choices=("auto", "estimated"), default="auto",
+                    help="the solve's robot-prior choice (SolveOptions.robot_prior); "
+                         "'estimated' separates the planner from the prior selection")
     args = ap.parse_args(argv)
     cells = [load_cell(p) for p in CONFIGS]
     if args.no_solve:
         print_table("predicted only", cells, args.trials, None, args.jobs)
     else:
-        print_table("synthetic corners", cells, args.synthetic_trials, "synthetic", args.jobs)
+        print_table(f"synthetic corners, robot prior {args.robot_prior}", cells,
+                    args.synthetic_trials, "synthetic", args.jobs, args.robot_prior)
         if args.trials > 0:
-            print_table("rendered images", cells, args.trials, "rendered", args.jobs)
+            print_table(f"rendered images, robot prior {args.robot_prior}", cells, args.trials,
+                        "rendered", args.jobs, args.robot_prior)
     print(f"{'setup':<12} {'feasible':>8} {'plan 15 of 2000 [s]':>20} {'greedy selection [s]':>21}")
     for cell in cells:
         whole, select, feasible = timing(cell)
