@@ -59,6 +59,12 @@ plan:
   tilt_band_deg: [15.0, 45.0]
   margin_px: 60.0                   # target corners this far inside the image border
   bootstrap_rotation_deg: 5.0
+  # noise the planner weighs stations by (1 sigma; leave out for the planner's
+  # defaults 0.2 px, 0.0115 deg, 0.2 mm): corner detection, and the arm's
+  # random pose error per axis (repeatability, not absolute accuracy)
+  pixel_noise_px: 0.2
+  robot_rotation_noise_deg: 0.0115
+  robot_translation_noise_mm: 0.2
 
 solve:
   model_robot_noise: true

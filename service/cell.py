@@ -9,7 +9,7 @@ import numpy as np
 from planner.models import get_model
 from planner.plan import PlanRequest
 from planner.safety import Envelope
-from service.config import CellConfig
+from service.config import CellConfig, PlanConfig
 from solver.calibrate import SolveOptions
 from solver.problem import Intrinsics
 from solver.transforms import Array
@@ -65,6 +65,18 @@ def config_guess_errors(config: CellConfig) -> GuessErrors:
                        p.guess_error_target_deg, p.guess_error_target_m)
 
 
+def planning_noise(plan: PlanConfig) -> dict[str, float]:
+    """The planner's noise levels set in the config (others keep :class:`PlanRequest`'s)."""
+    out = {}
+    if plan.pixel_noise_px is not None:
+        out["pixel_noise_px"] = float(plan.pixel_noise_px)
+    if plan.robot_rotation_noise_deg is not None:
+        out["robot_rot_noise_rad"] = float(np.radians(plan.robot_rotation_noise_deg))
+    if plan.robot_translation_noise_mm is not None:
+        out["robot_trans_noise_m"] = 1e-3 * float(plan.robot_translation_noise_mm)
+    return out
+
+
 def plan_request(
     config: CellConfig, X: Array, Y: Array, n_poses: int | None = None,
     speed_scale: float | None = None, q_home: Array | None = None,
@@ -92,6 +104,7 @@ def plan_request(
         distance_band_m=tuple(p.distance_band_m),
         tilt_band_deg=tuple(p.tilt_band_deg),
         margin_px=p.margin_px,
+        **planning_noise(p),
         speed_scale=speed_scale or config.robot.speed_scale,
         seed=p.seed,
         X_guess_rot_err_deg=g.camera_deg,

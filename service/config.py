@@ -149,6 +149,9 @@ class PlanConfig(_Strict):
     guess_error_camera_m: float = Field(0.05, ge=0, le=0.5)
     guess_error_target_deg: float = Field(5.0, ge=0, le=30)
     guess_error_target_m: float = Field(0.05, ge=0, le=0.5)
+    pixel_noise_px: float | None = Field(None, gt=0, le=10)
+    robot_rotation_noise_deg: float | None = Field(None, ge=0, le=1)
+    robot_translation_noise_mm: float | None = Field(None, ge=0, le=10)
 
 
 class SolveConfig(_Strict):

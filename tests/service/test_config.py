@@ -97,3 +97,23 @@ def test_speed_scale_must_be_within_0_and_1():
     d["robot"]["speed_scale"] = 1.5
     with pytest.raises(ConfigError, match=r"robot.speed_scale"):
         parse_config(d, source="cell.yaml")
+
+
+def test_planning_noise_from_the_config_reaches_the_planner():
+    from service.cell import plan_request
+
+    data = _sim()
+    data["plan"].update(pixel_noise_px=0.05, robot_rotation_noise_deg=0.02,
+                        robot_translation_noise_mm=0.1)
+    cfg = parse_config(data, "cell.yaml")
+    req = plan_request(cfg, *cfg.guesses())
+    assert req.pixel_noise_px == 0.05
+    assert req.robot_rot_noise_rad == pytest.approx(np.radians(0.02))
+    assert req.robot_trans_noise_m == pytest.approx(1e-4)
+
+
+def test_negative_planning_noise_names_the_key():
+    data = _sim()
+    data["plan"]["pixel_noise_px"] = -1.0
+    with pytest.raises(ConfigError, match="plan.pixel_noise_px"):
+        parse_config(data, "cell.yaml")
