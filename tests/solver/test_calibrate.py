@@ -78,6 +78,17 @@ def test_a_stale_frame_is_rejected_with_a_reason_and_the_rest_solve(setup):
     assert shown[4].reprojection_rms_px > 5 * shown[3].reprojection_rms_px
 
 
+@pytest.mark.parametrize("setup", SETUPS)
+def test_a_sample_whose_robot_had_not_settled_is_rejected(setup):
+    scene = realistic_scene(setup, 15, np.random.default_rng(2))
+    moved = scene.problem.samples[6]
+    moved.T_base_flange = moved.T_base_flange @ se3_exp([0.0, 0.0, 0.0, 3e-3, 0.0, 0.0])
+    res = calibrate(scene.problem)
+    assert [r.index for r in res.samples_rejected] == [6]
+    deg, mm = transform_error(res.X, scene.X_true)
+    assert deg < 0.1 and mm < 0.5
+
+
 def test_robust_start_ignores_a_grossly_wrong_target_pose():
     scene = _clean("eye_to_hand", n=12, seed=3)
     cams = [_truth_C(scene, i) for i in range(12)]
