@@ -6,8 +6,8 @@ config's guesses, for N = 6, 10 and 15 stations. The baselines:
 
 - ``random`` (N) and ``random 2N``: stations a user might jog to — random
   reachable, safe views with the whole target in the image (same margin and
-  distance band as the planner) at any tilt up to the planner's largest
-  (:data:`VISIBLE_TILT_DEG`, so fronto-parallel views included);
+  distance band as the planner) at any tilt from 0 up to the planner's
+  largest (fronto-parallel views included);
 - ``pool 2N``: 2N stations drawn from the planner's own feasible candidates
   (tilted 15-45 deg, on the home branch), a harder reference that isolates
   the selection from the candidate design.
@@ -151,16 +151,12 @@ def _rms(values: list[float]) -> float:
     return float(np.sqrt(np.mean(np.square(values)))) if values else float("nan")
 
 
-VISIBLE_TILT_DEG = (0.0, 45.0)
-"""Tilt range of the random baseline: any view up to the planner's largest tilt."""
-
-
 def visible_pool(request: PlanRequest, seed: int) -> np.ndarray:
     """Flange poses ``(K, 4, 4)`` of random reachable, safe views with the whole
     target in the image (the request's margin and distance band), at any tilt
-    in :data:`VISIBLE_TILT_DEG`: the stations a user might jog to."""
-    r = dataclasses.replace(request, tilt_band_deg=VISIBLE_TILT_DEG, seed=10_000 + seed,
-                            n_candidates=2 * request.n_candidates)
+    from 0 up to the request's largest: the stations a user might jog to."""
+    r = dataclasses.replace(request, tilt_band_deg=(0.0, request.tilt_band_deg[1]),
+                            seed=10_000 + seed, n_candidates=2 * request.n_candidates)
     return generate_candidates(r).T_base_flange
 
 
