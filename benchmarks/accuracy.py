@@ -11,12 +11,14 @@ Run from the project root::
    median rotation [deg] and translation [mm] error of X (the camera pose) and
    Y against the truth, for our closed form, our refinement with the robot
    taken as exact, with the robot noise modelled (scales by variance
-   components), our default (robot-prior scale chosen by cross-validation),
-   and every OpenCV method on the same PnP poses.
+   components), our default (robot-prior scale chosen by cross-validation,
+   intrinsics refined only when the data show them off — here they are
+   exact), and every OpenCV method on the same PnP poses.
 2. Solve time for 30 samples.
 3. Real datasets in ``../shared/datasets``: 4-fold held-out reprojection RMS
-   [px] (views predicted from their reported robot pose) for ours and every
-   OpenCV method on the same folds.
+   [px] (views predicted from their reported robot pose) for ours (default,
+   and with the intrinsics kept or always refined) and every OpenCV method on
+   the same folds.
 """
 
 from __future__ import annotations
@@ -49,10 +51,12 @@ DATASETS = Path(__file__).resolve().parents[1].parent / "shared" / "datasets"
 
 OURS: dict[str, SolveOptions] = {
     "ours: linear (dual quaternion)": SolveOptions(refine=False),
-    "ours: refined, robot exact": SolveOptions(model_robot_noise=False),
-    "ours: refined, robot noise (VCE)": SolveOptions(robot_prior="estimated"),
+    "ours: refined, robot exact": SolveOptions(model_robot_noise=False, refine_intrinsics=False),
+    "ours: refined, robot noise (VCE)": SolveOptions(robot_prior="estimated",
+                                                     refine_intrinsics=False),
     "ours: default (robot prior by CV)": SolveOptions(),
 }
+"""The ablations keep the (exact) intrinsics; the default chooses for itself."""
 
 
 REGIMES: dict[str, tuple[float, float, float] | None] = {
@@ -243,7 +247,8 @@ def opencv_fit(method: str):
 
 REAL_OURS: dict[str, SolveOptions] = {
     "ours: default": SolveOptions(),
-    "ours: default + intrinsics": SolveOptions(refine_intrinsics=True),
+    "ours: intrinsics kept as given": SolveOptions(refine_intrinsics=False),
+    "ours: intrinsics always refined": SolveOptions(refine_intrinsics=True),
     "ours: refined, robot exact": SolveOptions(model_robot_noise=False),
     "ours: robot noise (VCE)": SolveOptions(robot_prior="estimated"),
 }

@@ -55,7 +55,7 @@ plan:
 
 solve:
   model_robot_noise: true
-  refine_intrinsics: false
+  refine_intrinsics: auto
 
 acceptance:
   max_rotation_deg_1sigma: 0.05

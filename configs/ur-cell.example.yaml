@@ -68,7 +68,10 @@ plan:
 
 solve:
   model_robot_noise: true
-  refine_intrinsics: false
+  # auto: refine the camera intrinsics jointly only when the corners fit clearly
+  # better with them free and held-out views are predicted better (a lens
+  # calibration that is off); true: always; false: keep camera.K/dist as given
+  refine_intrinsics: auto
 
 acceptance:                  # a result outside these is reported NOT ACCEPTED (and not activated)
   max_rotation_deg_1sigma: 0.05

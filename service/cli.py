@@ -54,6 +54,9 @@ def _progress(total: int, desc: str, enabled: bool):
 
 
 # --- solve ------------------------------------------------------------------
+INTRINSICS_CHOICES: dict[str, bool | str] = {"keep": False, "refine": True, "auto": "auto"}
+
+
 def cmd_solve(args: argparse.Namespace) -> int:
     from service.dataset import load_dataset
     from service.pipeline import detect_all, prepare, result_json, solve
@@ -68,7 +71,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
         ds.setup, ds.target, ds.intrinsics, (ds.width or w, ds.height or h),
         [s.T_base_flange for s in ds.samples], dets, joints=[s.joints for s in ds.samples],
     )
-    result = solve(prepared, SolveOptions(refine_intrinsics=args.refine_intrinsics,
+    result = solve(prepared, SolveOptions(refine_intrinsics=INTRINSICS_CHOICES[args.intrinsics],
                                           robot_accuracy_mm=args.robot_accuracy_mm,
                                           robot_accuracy_deg=args.robot_accuracy_deg))
     out = result_json(result, prepared)
@@ -270,8 +273,10 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("solve", help="solve a handeye-dataset/1 folder and print the result")
     s.add_argument("dataset", help="dataset folder (with dataset.yaml)")
     s.add_argument("--json", action="store_true", help="print only the result JSON on stdout")
-    s.add_argument("--refine-intrinsics", action="store_true",
-                   help="refine the camera intrinsics jointly with the hand-eye unknowns")
+    s.add_argument("--intrinsics", choices=list(INTRINSICS_CHOICES), default="auto",
+                   help="keep the dataset's camera intrinsics, refine them jointly with the "
+                        "hand-eye unknowns, or refine them only when the data show them to be "
+                        "off (default: auto)")
     s.add_argument("--robot-accuracy-mm", type=float, default=0.0,
                    help="the arm's absolute accuracy (1 sigma) added to the uncertainty [mm]")
     s.add_argument("--robot-accuracy-deg", type=float, default=0.0,

@@ -156,7 +156,7 @@ class PlanConfig(_Strict):
 
 class SolveConfig(_Strict):
     model_robot_noise: bool = True
-    refine_intrinsics: bool = False
+    refine_intrinsics: bool | Literal["auto"] = "auto"
 
 
 class AcceptanceConfig(_Strict):

@@ -20,7 +20,11 @@
    held-out views clearly better — the sign of a systematic robot error —
    the solve is repeated with it, and its uncertainty is the sandwich
    covariance under the estimated noise (:func:`select_robot_prior`).
-7. Uncertainty (:mod:`solver.uncertainty`) and per-sample quality
+7. Intrinsics choice (``refine_intrinsics="auto"``): the intrinsics are
+   refined jointly only when the corners fit clearly better with them free
+   (likelihood-ratio test) and held-out views are predicted better
+   (:func:`select_intrinsics_refinement`); otherwise the given ones are kept.
+8. Uncertainty (:mod:`solver.uncertainty`) and per-sample quality
    (:mod:`solver.quality`).
 """
 
@@ -30,6 +34,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from scipy.stats import chi2
 
 from solver.crossval import fold_assignment
 from solver.linear import solve_linear
@@ -53,7 +58,13 @@ from solver.quality import (
     reprojection_errors,
     sample_quality,
 )
-from solver.refine import NoiseModel, RefineResult, refine, sandwich_covariance
+from solver.refine import (
+    NoiseModel,
+    RefineResult,
+    intrinsics_prior_sigma,
+    refine,
+    sandwich_covariance,
+)
 from solver.targets import target_points
 from solver.transforms import Array, is_rigid_transform
 from solver.uncertainty import uncertainty_from_covariance, with_robot_accuracy
@@ -71,7 +82,9 @@ class SolveOptions:
     refine : refine the closed-form solution on the image corners.
     model_robot_noise : give every sample a flange-pose correction held by a
         prior whose scale is estimated (False: robot poses taken as exact).
-    refine_intrinsics : also estimate fx, fy, cx, cy and the distortion.
+    refine_intrinsics : also estimate fx, fy, cx, cy and the distortion; ``"auto"``
+        does so only when held-out views are predicted clearly better with
+        them refined (:func:`select_intrinsics_refinement`).
     loss : robust loss of the refinement (``linear``, ``soft_l1``, ``huber``,
         ``cauchy``, ``arctan``), on residuals whitened by their noise scale.
     f_scale : where the robust loss departs from least squares [noise sigmas].
@@ -98,7 +111,7 @@ class SolveOptions:
 
     refine: bool = True
     model_robot_noise: bool = True
-    refine_intrinsics: bool = False
+    refine_intrinsics: bool | str = "auto"
     loss: str = "soft_l1"
     outlier_sigma: float = 4.0
     max_outlier_fraction: float = 0.3
@@ -113,6 +126,11 @@ class SolveOptions:
     prior_selection_min_z: float | None = None
     robot_accuracy_mm: float = 0.0
     robot_accuracy_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.refine_intrinsics not in (True, False, "auto"):
+            raise ValueError(f"refine_intrinsics must be true, false or 'auto', got "
+                             f"{self.refine_intrinsics!r}")
 
 
 @dataclass
@@ -235,10 +253,11 @@ def check_motion_diversity(motions: list[Array], min_spread_deg: float = 2.0) ->
     return spread
 
 
-def _noise_dict(fit: RefineResult, estimated: NoiseModel,
-                selection: PriorSelection | None) -> dict[str, float]:
+def _noise_dict(fit: RefineResult, estimated: NoiseModel, selection: PriorSelection | None,
+                intrinsics_choice: IntrinsicsSelection | None = None) -> dict[str, float]:
     """Noise figures of the result: the estimated scales, the robot-prior factor
-    the solve used and the final variance factor."""
+    the solve used, the final variance factor and, when chosen, the held-out
+    RMS with the given and the refined intrinsics."""
     out = {
         "pixel_px": float(estimated.sigma_px),
         "robot_rotation_deg": float(np.degrees(estimated.sigma_robot_rot_rad)),
@@ -249,6 +268,11 @@ def _noise_dict(fit: RefineResult, estimated: NoiseModel,
         out["robot_prior_factor"] = float(selection.factor)
         for lam, rms in selection.cv_rms_px.items():
             out[f"cv_rms_px_prior_{lam:g}"] = float(rms)
+    if intrinsics_choice is not None:
+        out["intrinsics_refined"] = float(intrinsics_choice.refined)
+        out["intrinsics_likelihood_ratio"] = intrinsics_choice.likelihood_ratio
+        for name, rms in intrinsics_choice.cv_rms_px.items():
+            out[f"cv_rms_px_intrinsics_{name}"] = float(rms)
     return out
 
 
@@ -337,6 +361,79 @@ def choose_prior_factor(per_view_mse: dict[float, Array], min_z: float = 1.0) ->
     return max(lam for lam in qualifying if z(mse, best, lam) <= 1.0)
 
 
+def _fold_fit_args(problem: HandEyeProblem, obs: list[_Obs], pts: list[Detection],
+                   train: list[int], intrinsics: Intrinsics, X0: Array, Y0: Array) -> tuple:
+    return (problem.setup, [obs[i].sample.T_base_flange for i in train],
+            [pts[i].points_target_m for i in train], [pts[i].corners_px for i in train],
+            intrinsics, X0, Y0)
+
+
+def heldout_view_mse(
+    problem: HandEyeProblem,
+    obs: list[_Obs],
+    fit_fold,
+    k: int = 4,
+    max_points: int = 60,
+    loo_below: int = LOO_BELOW,
+) -> Array:
+    """Held-out mean squared reprojection error [px^2] of every view.
+
+    Up to ``loo_below`` samples the folds are leave-one-out, otherwise ``k``
+    seeded folds. ``fit_fold`` maps the ``refine`` positional arguments of a
+    training set (at most ``max_points`` corners per view, spread over the
+    target) to a :class:`RefineResult`; held-out views are predicted from
+    their reported robot poses with the fit's intrinsics and scored on all
+    their corners.
+    """
+    n = len(obs)
+    k = n if n <= loo_below else min(k, n)
+    folds = fold_assignment(n, k, seed=0)
+    pts = [_thin(o.detection, max_points) for o in obs]
+    errs = np.zeros(n)
+    for f in range(k):
+        train = [i for i, g in enumerate(folds) if g != f]
+        fit = fit_fold(train, pts)
+        for i in (i for i, g in enumerate(folds) if g == f):
+            C = predicted_camera_target(fit.X, fit.Y, obs[i].M)
+            e = reprojection_errors(obs[i].detection, C, fit.intrinsics)
+            errs[i] = float(np.mean(np.sum(e**2, axis=1)))
+    return errs
+
+
+def _fold_refit(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Intrinsics, X0: Array,
+                Y0: Array, noise: NoiseModel, factor: float, opts: SolveOptions,
+                refine_intrinsics: bool = False):
+    """A light ``fit_fold`` for :func:`heldout_view_mse`: the robot prior
+    scaled by ``factor`` (0: robot exact, pixel scale re-estimated)."""
+    def fit_fold(train: list[int], pts: list[Detection]) -> RefineResult:
+        args = _fold_fit_args(problem, obs, pts, train, intrinsics, X0, Y0)
+        if factor == 0.0:
+            return refine(*args, model_robot_noise=False, refine_intrinsics=refine_intrinsics,
+                          loss=opts.loss, f_scale=opts.f_scale, noise=noise,
+                          max_vce_iterations=3, polish=False, max_iterations=5)
+        scaled = NoiseModel(noise.sigma_px, noise.sigma_robot_rot_rad * factor,
+                            noise.sigma_robot_trans_m * factor)
+        return refine(*args, model_robot_noise=True, refine_intrinsics=refine_intrinsics,
+                      loss=opts.loss, f_scale=opts.f_scale, noise=scaled, estimate_noise=False,
+                      polish=False, max_iterations=5)
+    return fit_fold
+
+
+def _fixed_noise_fit(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Intrinsics,
+                     X0: Array, Y0: Array, noise: NoiseModel, factor: float,
+                     opts: SolveOptions, refine_intrinsics: bool) -> RefineResult:
+    """A light fit of all samples with the noise scales held (robot prior
+    scaled by ``factor``, 0: robot exact), so that square sums compare."""
+    args = (problem.setup, [o.sample.T_base_flange for o in obs],
+            [o.detection.points_target_m for o in obs], [o.detection.corners_px for o in obs],
+            intrinsics, X0, Y0)
+    scaled = NoiseModel(noise.sigma_px, noise.sigma_robot_rot_rad * factor,
+                        noise.sigma_robot_trans_m * factor)
+    return refine(*args, model_robot_noise=factor > 0.0, refine_intrinsics=refine_intrinsics,
+                  loss=opts.loss, f_scale=opts.f_scale, noise=scaled, estimate_noise=False,
+                  polish=False, max_iterations=5)
+
+
 def select_robot_prior(
     problem: HandEyeProblem,
     obs: list[_Obs],
@@ -355,48 +452,98 @@ def select_robot_prior(
 
     The estimated robot noise scales are multiplied by each of ``factors``
     (0 = robot exact) and every candidate is scored by k-fold held-out
-    reprojection RMS (views predicted from their reported robot poses). A
-    weaker prior than the estimated noise (factor < 1) is chosen only when it
-    predicts better by at least ``min_z`` paired standard errors
-    (:func:`choose_prior_factor`). That happens when the robot's pose error is
-    systematic (repeatable, pose-dependent) rather than random; with random
-    errors the estimated scales, the maximum-likelihood model, are kept.
-
-    Up to ``loo_below`` samples the folds are leave-one-out. The fold fits use
-    at most ``max_points`` corners per view (spread over the target) and start
-    from ``X0``, ``Y0``; held-out views are scored on all their corners.
+    reprojection RMS (views predicted from their reported robot poses,
+    :func:`heldout_view_mse`). A weaker prior than the estimated noise
+    (factor < 1) is chosen only when it predicts better by at least ``min_z``
+    paired standard errors (:func:`choose_prior_factor`). That happens when
+    the robot's pose error is systematic (repeatable, pose-dependent) rather
+    than random; with random errors the estimated scales, the
+    maximum-likelihood model, are kept. The fold fits start from ``X0``, ``Y0``.
     """
-    n = len(obs)
-    k = n if n <= loo_below else min(k, n)
-    folds = fold_assignment(n, k, seed=0)
-    pts = [_thin(o.detection, max_points) for o in obs]
-    per_view = {}
-    for lam in factors:
-        errs = np.zeros(n)
-        for f in range(k):
-            test = [i for i, g in enumerate(folds) if g == f]
-            tr = [i for i, g in enumerate(folds) if g != f]
-            args = (problem.setup, [obs[i].sample.T_base_flange for i in tr],
-                    [pts[i].points_target_m for i in tr], [pts[i].corners_px for i in tr],
-                    intrinsics, X0, Y0)
-            if lam == 0.0:
-                fit = refine(*args, model_robot_noise=False, loss=opts.loss,
-                             f_scale=opts.f_scale, noise=noise, max_vce_iterations=3,
-                             polish=False, max_iterations=5)
-            else:
-                scaled = NoiseModel(noise.sigma_px, noise.sigma_robot_rot_rad * lam,
-                                    noise.sigma_robot_trans_m * lam)
-                fit = refine(*args, model_robot_noise=True, loss=opts.loss,
-                             f_scale=opts.f_scale, noise=scaled, estimate_noise=False,
-                             polish=False, max_iterations=5)
-            for i in test:
-                C = predicted_camera_target(fit.X, fit.Y, obs[i].M)
-                e = reprojection_errors(obs[i].detection, C, intrinsics)
-                errs[i] = float(np.mean(np.sum(e**2, axis=1)))
-        per_view[lam] = errs
+    per_view = {
+        lam: heldout_view_mse(problem, obs,
+                              _fold_refit(problem, obs, intrinsics, X0, Y0, noise, lam, opts),
+                              k=k, max_points=max_points, loo_below=loo_below)
+        for lam in factors
+    }
     chosen = choose_prior_factor(per_view, min_z)
     cv = {lam: float(np.sqrt(np.mean(e))) for lam, e in per_view.items()}
     return PriorSelection(factor=chosen, cv_rms_px=cv)
+
+
+INTRINSICS_TEST_LEVEL = 1e-3
+"""False-alarm rate of the likelihood-ratio test that the given intrinsics are wrong."""
+
+
+@dataclass
+class IntrinsicsSelection:
+    """Outcome of choosing whether to refine the intrinsics.
+
+    Attributes
+    ----------
+    refined : the intrinsics are refined jointly.
+    cv_rms_px : held-out reprojection RMS [px] with the ``given`` and the
+        ``refined`` intrinsics.
+    likelihood_ratio : drop of the whitened square sum of the full-data fit
+        when the intrinsics are refined, in units of its variance factor;
+        chi-square with as many degrees of freedom as intrinsic parameters
+        when the given intrinsics are right.
+    """
+
+    refined: bool
+    cv_rms_px: dict[str, float]
+    likelihood_ratio: float
+
+
+def select_intrinsics_refinement(
+    problem: HandEyeProblem,
+    obs: list[_Obs],
+    intrinsics: Intrinsics,
+    X0: Array,
+    Y0: Array,
+    noise: NoiseModel,
+    factor: float,
+    opts: SolveOptions,
+    min_z: float = 1.0,
+    level: float = INTRINSICS_TEST_LEVEL,
+) -> IntrinsicsSelection:
+    """Choose whether to refine the intrinsics jointly with the unknowns.
+
+    Refinement adds nine unknowns (fisheye: eight), so it is chosen only when
+    the data show the given intrinsics to be wrong by two tests, both with
+    the robot prior scaled by ``factor``:
+
+    - the corners fit clearly better: the likelihood-ratio statistic of the
+      full-data fits exceeds the chi-square quantile at ``level``. A lens
+      model that is off distorts the pattern within each view, which no
+      change of pose can absorb; a pose-dependent robot error does not.
+    - held-out views are predicted better by the paired tests of
+      :func:`choose_prior_factor` at ``min_z`` (:func:`heldout_view_mse`).
+
+    On synthetic scenes with exact intrinsics and a 30 % systematic robot
+    error the held-out test alone picked refinement in 3 of 24 scenes, each
+    time at 4x the camera error; the likelihood ratio stayed below 6 there
+    and above 90 on the real ViSP sets.
+    """
+    full = {refined: _fixed_noise_fit(problem, obs, intrinsics, X0, Y0, noise, factor, opts,
+                                      refined)
+            for refined in (False, True)}
+    given, free = full[False], full[True]
+    lr = float(given.dof * given.variance_factor - free.dof * free.variance_factor)
+    lr /= max(free.variance_factor, 1e-300)
+    significant = lr > float(chi2.ppf(1.0 - level, len(intrinsics_prior_sigma(intrinsics))))
+    per_view = {
+        refined: heldout_view_mse(problem, obs, _fold_refit(
+            problem, obs, intrinsics, X0, Y0, noise, factor, opts, refine_intrinsics=refined))
+        for refined in (False, True)
+    }
+    cv_better = choose_prior_factor({1.0: per_view[False], 0.0: per_view[True]}, min_z) == 0.0
+    return IntrinsicsSelection(
+        refined=significant and cv_better,
+        cv_rms_px={"given": float(np.sqrt(np.mean(per_view[False]))),
+                   "refined": float(np.sqrt(np.mean(per_view[True])))},
+        likelihood_ratio=lr,
+    )
 
 
 def default_prior_min_z(n_samples: int, loo_below: int = LOO_BELOW, few: float = 1.0,
@@ -448,26 +595,62 @@ def _select_and_refit(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Intr
     selection = select_robot_prior(problem, obs, fit.intrinsics, fit.X, fit.Y, estimated, opts,
                                    min_z=min_z)
     if selection.factor != 1.0:
-        fit = _refit_with_prior(problem, obs, intrinsics, fit.X, fit.Y, estimated,
-                                selection.factor, opts)
-        cov = sandwich_covariance(
-            problem.setup, [o.sample.T_base_flange for o in obs],
-            [o.detection.points_target_m for o in obs], [o.detection.corners_px for o in obs],
-            fit.intrinsics, fit.X, fit.Y, fit.corrections, fit.noise, estimated,
-            robot_in_fit=selection.factor > 0.0, refine_intrinsics=opts.refine_intrinsics,
-            loss=opts.loss, f_scale=opts.f_scale,
-        )
-        fit = replace(fit, covariance=cov)
+        fit = _refit_at(problem, obs, intrinsics, fit, estimated, selection.factor, opts)
     return fit, estimated, selection
 
 
-def _method_name(opts: SolveOptions) -> str:
+def _refit_at(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Intrinsics,
+              fit: RefineResult, estimated: NoiseModel, factor: float,
+              opts: SolveOptions) -> RefineResult:
+    """Refit from ``fit`` with the robot prior scaled by ``factor``; away from
+    the estimated scales (factor != 1) the covariance is the sandwich under
+    the estimated noise (unless the robot is taken as exact by choice)."""
+    fit = _refit_with_prior(problem, obs, intrinsics, fit.X, fit.Y, estimated, factor, opts)
+    if factor == 1.0 or not opts.model_robot_noise:
+        return fit
+    cov = sandwich_covariance(
+        problem.setup, [o.sample.T_base_flange for o in obs],
+        [o.detection.points_target_m for o in obs], [o.detection.corners_px for o in obs],
+        fit.intrinsics, fit.X, fit.Y, fit.corrections, fit.noise, estimated,
+        robot_in_fit=factor > 0.0, refine_intrinsics=opts.refine_intrinsics,
+        loss=opts.loss, f_scale=opts.f_scale,
+    )
+    return replace(fit, covariance=cov)
+
+
+def _choose_intrinsics(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Intrinsics,
+                       fit: RefineResult, estimated: NoiseModel,
+                       selection: PriorSelection | None, opts: SolveOptions
+                       ) -> tuple[RefineResult, IntrinsicsSelection | None]:
+    """With ``refine_intrinsics="auto"``, refit with the intrinsics refined when
+    held-out views say so (:func:`select_intrinsics_refinement`); skipped with
+    fewer than ``min_samples_for_selection`` samples or target poses given
+    without corners."""
+    if (opts.refine_intrinsics != "auto" or not opts.refine
+            or len(obs) < opts.min_samples_for_selection or any(o.virtual for o in obs)):
+        return fit, None
+    unselected = 1.0 if opts.model_robot_noise else 0.0
+    factor = selection.factor if selection is not None else unselected
+    choice = select_intrinsics_refinement(problem, obs, intrinsics, fit.X, fit.Y, estimated,
+                                          factor, opts)
+    if choice.refined:
+        fit = _refit_at(problem, obs, intrinsics, fit, estimated, factor,
+                        replace(opts, refine_intrinsics=True))
+    return fit, choice
+
+
+def _method_name(opts: SolveOptions, intrinsics_choice: IntrinsicsSelection | None = None
+                 ) -> str:
     if not opts.refine:
         return "dual_quaternion"
     name = "dual_quaternion+refine"
     if opts.model_robot_noise:
         name += "+robot_noise"
-    if opts.refine_intrinsics:
+    if intrinsics_choice is not None:
+        refined = intrinsics_choice.refined
+    else:
+        refined = opts.refine_intrinsics is True
+    if refined:
         name += "+intrinsics"
     return name
 
@@ -520,16 +703,21 @@ def calibrate(problem: HandEyeProblem, options: SolveOptions | None = None) -> H
         rejected.append(Rejection(obs[k].sample.index, finding.reason))
         return k
 
+    auto_intrinsics = opts.refine_intrinsics == "auto"
+    fixed = replace(opts, refine_intrinsics=False) if auto_intrinsics else opts
     while True:
-        fit = _fit(problem, [obs[i] for i in active], intr, X, Y, opts)
+        fit = _fit(problem, [obs[i] for i in active], intr, X, Y, fixed)
         X, Y = fit.X, fit.Y
         if next_outlier(fit, fit.noise) is not None:
             continue
         fit, vce_noise, selection = _select_and_refit(problem, [obs[i] for i in active], intr,
-                                                      fit, opts)
+                                                      fit, fixed)
         X, Y = fit.X, fit.Y
         if len(active) <= LOO_BELOW or next_outlier(fit, vce_noise) is None:
             break
+    fit, intrinsics_choice = _choose_intrinsics(problem, [obs[i] for i in active], intr, fit,
+                                                vce_noise, selection, opts)
+    X, Y = fit.X, fit.Y
     intr = fit.intrinsics
     for o in obs:
         if o.ambiguous and not o.virtual:
@@ -559,6 +747,6 @@ def calibrate(problem: HandEyeProblem, options: SolveOptions | None = None) -> H
             opts.robot_accuracy_mm, opts.robot_accuracy_deg,
         ),
         per_sample=[quality[i] for i in shown],
-        method=_method_name(opts),
-        noise=_noise_dict(fit, vce_noise, selection),
+        method=_method_name(opts, intrinsics_choice),
+        noise=_noise_dict(fit, vce_noise, selection, intrinsics_choice),
     )

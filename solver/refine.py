@@ -95,6 +95,7 @@ class RefineResult:
     variance_factor : a-posteriori variance factor (weighted square sum over
         redundancy); ≈ 1 when the noise scales fit the data.
     redundancy : redundancy of each observation group.
+    dof : residual rows less unknowns (the divisor of ``variance_factor``).
     nfev : residual evaluations over all solves.
     vce_iterations : solve-and-rescale rounds.
     """
@@ -107,6 +108,7 @@ class RefineResult:
     covariance: Array
     variance_factor: float
     redundancy: dict[str, float] = field(default_factory=dict)
+    dof: int = 1
     nfev: int = 0
     vce_iterations: int = 0
 
@@ -707,7 +709,8 @@ def refine(
     norm = _normal(b, r, Jg, Jl, w, sig)
     for name, rows in groups.items():
         red[name] = float(np.sum(1.0 - norm.lev[rows]))
-    vf = float(np.sum(w * r**2 / kappa)) / max(b.m - b.n_params, 1)
+    dof = max(b.m - b.n_params, 1)
+    vf = float(np.sum(w * r**2 / kappa)) / dof
     X, Y, _, intr = b.state(p)
     corr = b.split(p)[2]
     out_noise = NoiseModel.from_groups(sig)
@@ -715,7 +718,7 @@ def refine(
         out_noise = NoiseModel(sig["pixel"] * np.sqrt(vf), 0.0, 0.0)
     return RefineResult(
         X=X, Y=Y, intrinsics=intr, corrections=corr.copy(), noise=out_noise,
-        covariance=norm.cov_gg * vf, variance_factor=vf, redundancy=red, nfev=nfev,
+        covariance=norm.cov_gg * vf, variance_factor=vf, redundancy=red, dof=dof, nfev=nfev,
         vce_iterations=rounds,
     )
 

@@ -79,6 +79,15 @@ def test_solve_prints_a_readable_summary(rendered_dataset):
     assert "static_transform_publisher" in r.stdout
 
 
+def test_solve_refines_the_intrinsics_only_when_asked_or_needed(rendered_dataset):
+    chosen = {}
+    for flag in ("keep", "refine", "auto"):
+        r = run("solve", str(rendered_dataset), "--json", "--intrinsics", flag)
+        assert r.returncode == 0, r.stderr
+        chosen[flag] = json.loads(r.stdout)["method"].endswith("+intrinsics")
+    assert chosen == {"keep": False, "refine": True, "auto": False}
+
+
 def test_missing_dataset_is_one_line_naming_the_file(tmp_path):
     r = run("solve", str(tmp_path / "nothing"), "--json")
     assert r.returncode == 2

@@ -117,3 +117,19 @@ def test_negative_planning_noise_names_the_key():
     data["plan"]["pixel_noise_px"] = -1.0
     with pytest.raises(ConfigError, match="plan.pixel_noise_px"):
         parse_config(data, "cell.yaml")
+
+
+@pytest.mark.parametrize("value, expected", [("auto", "auto"), (True, True), (False, False)])
+def test_intrinsics_refinement_is_true_false_or_auto_and_reaches_the_solver(value, expected):
+    from service.cell import solve_options
+
+    data = _sim()
+    data["solve"]["refine_intrinsics"] = value
+    assert solve_options(parse_config(data, "cell.yaml")).refine_intrinsics == expected
+
+
+def test_unknown_intrinsics_refinement_names_the_key():
+    data = _sim()
+    data["solve"]["refine_intrinsics"] = "sometimes"
+    with pytest.raises(ConfigError, match="solve.refine_intrinsics"):
+        parse_config(data, "cell.yaml")

@@ -261,3 +261,47 @@ def test_prior_selection_asks_more_evidence_with_k_fold_than_leave_one_out():
     from solver.calibrate import default_prior_min_z
 
     assert default_prior_min_z(20) > default_prior_min_z(8)
+
+
+def _with_wrong_lens(scene):
+    intr = scene.problem.intrinsics
+    wrong = replace(intr, K=intr.K * np.array([[1.01, 1, 1], [1, 1.01, 1], [1, 1, 1]]),
+                    dist=intr.dist + np.array([0.04, 0.0, 0.0, 0.0, 0.0]))
+    return replace(scene.problem, intrinsics=wrong)
+
+
+@pytest.mark.parametrize("setup", SETUPS)
+def test_default_solve_keeps_intrinsics_that_are_right(setup):
+    scene = realistic_scene(setup, 12, np.random.default_rng(40))
+    res = calibrate(scene.problem)
+    assert res.noise["intrinsics_refined"] == 0.0
+    np.testing.assert_array_equal(res.intrinsics.K, scene.problem.intrinsics.K)
+    assert "+intrinsics" not in res.method
+
+
+@pytest.mark.parametrize("setup", SETUPS)
+def test_default_solve_refines_intrinsics_whose_lens_model_is_off(setup):
+    scene = realistic_scene(setup, 12, np.random.default_rng(40))
+    problem = _with_wrong_lens(scene)
+    res = calibrate(problem)
+    kept = calibrate(problem, SolveOptions(refine_intrinsics=False))
+    assert res.noise["intrinsics_refined"] == 1.0 and res.method.endswith("+intrinsics")
+    assert transform_error(res.X, scene.X_true)[1] < 0.2 * transform_error(kept.X, scene.X_true)[1]
+    assert abs(res.intrinsics.K[0, 0] - 1150.0) < abs(problem.intrinsics.K[0, 0] - 1150.0) / 3
+
+
+def test_refine_intrinsics_accepts_only_true_false_or_auto():
+    with pytest.raises(ValueError, match="refine_intrinsics"):
+        SolveOptions(refine_intrinsics="sometimes")
+
+
+def test_robot_exact_solve_that_refines_the_intrinsics_reports_a_finite_uncertainty():
+    import warnings
+
+    problem = _with_wrong_lens(realistic_scene("eye_in_hand", 12, np.random.default_rng(40)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = calibrate(problem, SolveOptions(model_robot_noise=False))
+    assert res.method.endswith("+intrinsics")
+    assert np.isfinite(res.uncertainty.translation_mm_1sigma)
+    assert np.isfinite(res.uncertainty.rotation_deg_1sigma)

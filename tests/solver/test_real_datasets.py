@@ -2,9 +2,10 @@
 well as the best OpenCV method on the same folds (4-fold held-out reprojection
 error, views predicted from their reported robot pose).
 
-Ours is the default solve with the intrinsics refined jointly, as for real
-data. The ViSP sets have 8 views each, so one fold shuffle is a noisy judge;
-``benchmarks/accuracy.py`` reports several.
+Ours is the default solve (robot prior and intrinsics refinement chosen from
+the data). The ViSP sets have 8 views each, so one fold shuffle is a noisy
+judge: the comparison is on the mean over fold seeds 0-2, as
+``benchmarks/accuracy.py`` reports it.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 import pytest
 
 DATASETS = Path(__file__).resolve().parents[2].parent / "shared" / "datasets"
+SEEDS = (0, 1, 2)
 NAMES = ["visp-franka-eye-in-hand", "visp-franka-eye-to-hand", "rwhe-kuka2-eye-in-hand"]
 
 pytestmark = [
@@ -42,9 +44,12 @@ def test_ours_predicts_held_out_views_at_least_as_well_as_every_opencv_method(na
     if not (DATASETS / name / "dataset.yaml").exists():
         pytest.skip(f"dataset {name} not found in {DATASETS}")
     problem = _problem(name)
-    ours = holdout_reprojection(problem, ours_fit(SolveOptions(refine_intrinsics=True)), k=4,
-                                seed=0).rms_px
-    theirs = {m: holdout_reprojection(problem, opencv_fit(m), k=4, seed=0).rms_px
-              for m in ALL_METHODS}
+
+    def mean_rms(fit) -> float:
+        rms = [holdout_reprojection(problem, fit, k=4, seed=s).rms_px for s in SEEDS]
+        return sum(rms) / len(rms)
+
+    ours = mean_rms(ours_fit(SolveOptions()))
+    theirs = {m: mean_rms(opencv_fit(m)) for m in ALL_METHODS}
     best = min(theirs, key=theirs.get)
     assert ours <= theirs[best], f"ours {ours:.3f} px vs {best} {theirs[best]:.3f} px"
