@@ -285,7 +285,7 @@ def real_table(seeds: list[int]) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=12, help="synthetic scenes per setup")
-    ap.add_argument("--seeds", type=int, default=3, help="fold shuffles for the real data")
+    ap.add_argument("--seeds", type=int, default=10, help="fold shuffles for the real data")
     ap.add_argument("--skip-real", action="store_true")
     ap.add_argument("--skip-synthetic", action="store_true")
     args = ap.parse_args(argv)

@@ -9,12 +9,18 @@
    triples, :mod:`solver.outliers`) as the start.
 4. Refinement on the image corners with the robot's pose error modelled and
    the noise scales estimated from the data (:mod:`solver.refine`).
-5. Outliers: while the worst sample's reprojection RMS is far above the
-   others', it is rejected with the reason and the solve repeated; again
-   after a change of the robot prior (step 6), except when that prior was
-   chosen by leave-one-out (few samples): a weaker prior moves the residuals
-   of good samples too, and on few views their spread is then no evidence of
-   a wrong sample.
+5. Outliers: samples grossly off the robust start (:data:`GROSS_FACTOR`)
+   are first held aside, and rejected with the reason if the refinement of
+   the others confirms it (one gross outlier can drag a refinement of all
+   samples with it). Then, while the worst sample's reprojection RMS is far
+   above the others', it is rejected with the reason and the solve
+   repeated; again after a change of the robot prior (step 6), except when
+   that prior was chosen by leave-one-out (few samples): a weaker prior
+   moves the residuals of good samples too, and on few views their spread
+   is then no evidence of a wrong sample. With exactly as many samples as
+   the prior choice needs, the prior is chosen first and the worst sample
+   judged under it: a rejection would otherwise leave the choice no data,
+   and a view may be out of line only under the estimated robot noise.
 6. Robot-prior choice (``robot_prior="auto"``): if a weaker prior than the
    estimated robot noise (down to robot poses taken as exact) predicts
    held-out views clearly better — the sign of a systematic robot error —
@@ -38,7 +44,7 @@ from scipy.stats import chi2
 
 from solver.crossval import fold_assignment
 from solver.linear import solve_linear
-from solver.outliers import robust_linear, worst_outlier
+from solver.outliers import out_of_line, robust_linear, worst_outlier
 from solver.pnp import solve_pnp
 from solver.problem import (
     CalibrationError,
@@ -71,6 +77,12 @@ from solver.uncertainty import uncertainty_from_covariance, with_robot_accuracy
 
 LOO_BELOW = 12
 """Up to this many used samples the robot-prior choice is leave-one-out."""
+
+GROSS_FACTOR = 10.0
+"""A sample whose chain residual at the robust start is more than this many
+times the median is held aside from the first refinement (a stale frame, a
+wrong detection); on the real datasets the largest ratio is 14 (of 8 views)
+and mostly below 6, a stale frame's is in the hundreds."""
 
 
 @dataclass
@@ -685,17 +697,20 @@ def calibrate(problem: HandEyeProblem, options: SolveOptions | None = None) -> H
     outliers: list[int] = []
     max_reject = int(np.floor(opts.max_outlier_fraction * len(obs)))
 
+    def rms_px(fit: RefineResult, i: int) -> float:
+        return sample_quality(obs[i].sample.index, fit.X, fit.Y, obs[i].M, obs[i].C,
+                              obs[i].detection, fit.intrinsics).reprojection_rms_px
+
+    def floor_px(noise: NoiseModel) -> float:
+        return max(0.05, 3.0 * np.sqrt(2.0) * noise.sigma_px)
+
     def next_outlier(fit: RefineResult, noise: NoiseModel) -> int | None:
         if (not opts.reject_outliers or len(outliers) >= max_reject
                 or len(active) - 1 < max(3, opts.min_samples)):
             return None
-        stats = np.array([
-            sample_quality(obs[i].sample.index, fit.X, fit.Y, obs[i].M, obs[i].C,
-                           obs[i].detection, fit.intrinsics).reprojection_rms_px
-            for i in active
-        ])
-        floor = max(0.05, 3.0 * np.sqrt(2.0) * noise.sigma_px)
-        finding = worst_outlier(stats, threshold_sigma=opts.outlier_sigma, floor=floor)
+        stats = np.array([rms_px(fit, i) for i in active])
+        finding = worst_outlier(stats, threshold_sigma=opts.outlier_sigma,
+                                floor=floor_px(noise))
         if finding is None:
             return None
         k = active.pop(finding.position)
@@ -705,14 +720,44 @@ def calibrate(problem: HandEyeProblem, options: SolveOptions | None = None) -> H
 
     auto_intrinsics = opts.refine_intrinsics == "auto"
     fixed = replace(opts, refine_intrinsics=False) if auto_intrinsics else opts
+    suspects = []
+    if start.residuals is not None:
+        gross = GROSS_FACTOR * float(np.median(start.residuals))
+        suspects = [i for i in active if start.residuals[i] > gross]
+    if (opts.refine and opts.reject_outliers and max_reject > 0 and suspects
+            and len(obs) - len(suspects) >= max(3, opts.min_samples)):
+        active = [i for i in active if start.inliers[i]]
+        fit = _fit(problem, [obs[i] for i in active], intr, X, Y, fixed)
+        X, Y = fit.X, fit.Y
+        reference = np.array([rms_px(fit, i) for i in active])
+        for rms, i in sorted(((rms_px(fit, i), i) for i in suspects), reverse=True):
+            finding = None
+            if len(outliers) < max_reject:
+                finding = out_of_line(rms, reference, threshold_sigma=opts.outlier_sigma,
+                                      floor=floor_px(fit.noise))
+            if finding is None:
+                active.append(i)
+            else:
+                outliers.append(i)
+                rejected.append(Rejection(obs[i].sample.index, finding.reason))
+        active.sort()
+    selecting = opts.refine and opts.model_robot_noise and opts.robot_prior == "auto"
     while True:
         fit = _fit(problem, [obs[i] for i in active], intr, X, Y, fixed)
         X, Y = fit.X, fit.Y
-        if next_outlier(fit, fit.noise) is not None:
+        defer = selecting and len(active) == opts.min_samples_for_selection
+        if not defer and next_outlier(fit, fit.noise) is not None:
             continue
         fit, vce_noise, selection = _select_and_refit(problem, [obs[i] for i in active], intr,
                                                       fit, fixed)
         X, Y = fit.X, fit.Y
+        if defer:
+            if next_outlier(fit, fit.noise) is not None:
+                factor = selection.factor if selection is not None else 1.0
+                fit = _refit_at(problem, [obs[i] for i in active], intr, fit, vce_noise,
+                                factor, fixed)
+                X, Y = fit.X, fit.Y
+            break
         if len(active) <= LOO_BELOW or next_outlier(fit, vce_noise) is None:
             break
     fit, intrinsics_choice = _choose_intrinsics(problem, [obs[i] for i in active], intr, fit,

@@ -15,6 +15,8 @@ sample whose residual is far out of line with the others. Two tools:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import combinations
+from math import comb
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -38,22 +40,25 @@ def chain_residuals(X: Array, Y: Array, motions: list[Array], T_camera_target: l
 
 @dataclass
 class RobustStart:
-    """Closed-form start and the samples it fits (``inliers`` mask)."""
+    """Closed-form start, the samples it fits (``inliers`` mask) and every
+    sample's :func:`chain_residuals` [m] under the best-scoring solve."""
 
     solution: LinearSolution
     inliers: np.ndarray
+    residuals: np.ndarray | None = None
 
 
 def robust_linear(motions: list[Array], T_camera_target: list[Array], *,
                   trials: int = 25, seed: int = 0, min_for_sampling: int = 6) -> RobustStart:
     """Least-median-of-squares closed-form solve.
 
-    The solve of all samples is kept when every sample's
-    :func:`chain_residuals` is within 3x their median. Otherwise ``trials``
-    random triples are solved too (25 triples find an all-inlier one with
-    99.99 % probability at 30 % outliers), each scored by the median residual;
-    the best one's inliers (residual at most 3x the median) are solved again
-    together.
+    The solve of all samples and ``trials`` random sample triples (every
+    triple when there are no more than ``trials``; 25 random ones find an
+    all-inlier triple with 99.99 % probability at 30 % outliers) are each
+    scored by the median of the samples' :func:`chain_residuals`; the best
+    one's inliers (residual at most 3x the median) are solved again together.
+    The triples are always tried: one gross outlier among few samples can
+    spoil the solve of all of them so evenly that no residual stands out.
     """
     n = len(motions)
     full = solve_linear(motions, T_camera_target)
@@ -63,13 +68,14 @@ def robust_linear(motions: list[Array], T_camera_target: list[Array], *,
     best = full
     best_res = chain_residuals(full.X, full.Y, motions, T_camera_target, L)
     best_score = float(np.median(best_res))
-    if np.all(best_res <= 3.0 * best_score + 1e-12):
-        return RobustStart(full, np.ones(n, dtype=bool))
     dm = np.array([dq_from_transform(M) for M in motions])
     dc = np.array([dq_from_transform(C) for C in T_camera_target])
-    rng = np.random.default_rng(seed)
-    for _ in range(trials):
-        idx = rng.choice(n, size=3, replace=False)
+    if comb(n, 3) <= trials:
+        triples = [np.array(t) for t in combinations(range(n), 3)]
+    else:
+        rng = np.random.default_rng(seed)
+        triples = [rng.choice(n, size=3, replace=False) for _ in range(trials)]
+    for idx in triples:
         try:
             sol = solve_linear_dq(dm[idx], dc[idx], length_scale_m=L)
         except (ValueError, np.linalg.LinAlgError):
@@ -82,7 +88,7 @@ def robust_linear(motions: list[Array], T_camera_target: list[Array], *,
     if best is not full and inliers.sum() >= 3:
         best = solve_linear([m for m, k in zip(motions, inliers, strict=True) if k],
                             [c for c, k in zip(T_camera_target, inliers, strict=True) if k])
-    return RobustStart(best, inliers)
+    return RobustStart(best, inliers, best_res)
 
 
 def robust_z(values: Array) -> tuple[Array, float, float]:
@@ -101,6 +107,40 @@ class OutlierFinding:
     position: int
     z: float
     reason: str
+
+
+def _finding(position: int, value: float, z: float, med: float, what: str,
+             unit: str) -> OutlierFinding:
+    zs = f"{z:.1f}" if np.isfinite(z) else "far"
+    reason = (f"{what} {value:.2f} {unit} is {zs} sigma above the median ({med:.2f} {unit}) "
+              "of the samples")
+    return OutlierFinding(position=position, z=float(z), reason=reason)
+
+
+def out_of_line(
+    value: float,
+    reference: Array,
+    *,
+    threshold_sigma: float = 4.0,
+    min_ratio: float = 2.5,
+    floor: float = 0.0,
+    what: str = "reprojection RMS",
+    unit: str = "px",
+) -> OutlierFinding | None:
+    """Whether a sample held aside is an outlier against the samples in ``reference``.
+
+    The rule of :func:`worst_outlier`, with the median and robust sigma taken
+    from ``reference`` alone (``position`` of the finding is -1).
+    """
+    ref = np.asarray(reference, dtype=float)
+    if len(ref) < 3:
+        return None
+    med = float(np.median(ref))
+    sigma = 1.4826 * float(np.median(np.abs(ref - med)))
+    z = (value - med) / sigma if sigma > 0 else (np.inf if value > med else 0.0)
+    if z > threshold_sigma and value > min_ratio * med and value > floor:
+        return _finding(-1, value, z, med, what, unit)
+    return None
 
 
 def worst_outlier(
@@ -129,10 +169,5 @@ def worst_outlier(
     z, med, _ = robust_z(v)
     k = int(np.argmax(v))
     if z[k] > threshold_sigma and v[k] > min_ratio * med and v[k] > floor:
-        zs = f"{z[k]:.1f}" if np.isfinite(z[k]) else "far"
-        reason = (
-            f"{what} {v[k]:.2f} {unit} is {zs} sigma above the median "
-            f"({med:.2f} {unit}) of the samples"
-        )
-        return OutlierFinding(position=k, z=float(z[k]), reason=reason)
+        return _finding(k, float(v[k]), float(z[k]), med, what, unit)
     return None

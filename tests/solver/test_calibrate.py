@@ -79,6 +79,18 @@ def test_a_stale_frame_is_rejected_with_a_reason_and_the_rest_solve(setup):
 
 
 @pytest.mark.parametrize("setup", SETUPS)
+@pytest.mark.parametrize("seed", [0, 4])
+def test_a_stale_frame_among_six_samples_is_rejected_and_does_not_drag_the_solve(setup, seed):
+    scene = realistic_scene(setup, 6, np.random.default_rng(seed))
+    samples = scene.problem.samples
+    samples[4].detection = samples[3].detection
+    res = calibrate(scene.problem)
+    assert [r.index for r in res.samples_rejected] == [4]
+    deg, mm = transform_error(res.X, scene.X_true)
+    assert deg < 0.2 and mm < 1.0
+
+
+@pytest.mark.parametrize("setup", SETUPS)
 def test_a_sample_whose_robot_had_not_settled_is_rejected(setup):
     scene = realistic_scene(setup, 15, np.random.default_rng(2))
     moved = scene.problem.samples[6]
