@@ -67,3 +67,25 @@ def test_ours_predicts_held_out_views_at_least_as_well_as_every_opencv_method(na
     theirs = {m: mean_rms(opencv_fit(m)) for m in ALL_METHODS}
     best = min(theirs, key=theirs.get)
     assert ours <= theirs[best], f"ours {ours:.3f} px vs {best} {theirs[best]:.3f} px"
+
+
+def test_on_six_views_the_robot_prior_is_chosen_before_a_view_is_judged_an_outlier():
+    """ViSP eye-in-hand, fold shuffle 1, fold 1 held out: view 7 is out of line
+    only under the estimated robot noise (10.6 px against a 3.8 px median; 2.2 px
+    with the robot taken as exact), and rejecting it would leave five views,
+    too few to choose the prior."""
+    from dataclasses import replace
+
+    from solver.calibrate import SolveOptions, calibrate
+    from solver.crossval import fold_assignment
+
+    name = "visp-franka-eye-in-hand"
+    if not (DATASETS / name / "dataset.yaml").exists():
+        pytest.skip(f"dataset {name} not found in {DATASETS}")
+    problem = _problem(name)
+    folds = fold_assignment(len(problem.samples), 4, seed=1)
+    train = replace(problem, samples=[s for s, g in zip(problem.samples, folds, strict=True)
+                                      if g != 1])
+    res = calibrate(train, SolveOptions(refine_intrinsics=False))
+    assert len(res.samples_used) == 6 and res.samples_rejected == []
+    assert res.noise["robot_prior_factor"] < 1.0
