@@ -91,6 +91,19 @@ def test_a_stale_frame_among_six_samples_is_rejected_and_does_not_drag_the_solve
 
 
 @pytest.mark.parametrize("setup", SETUPS)
+@pytest.mark.parametrize("seed", [102, 104])
+def test_three_stale_frames_among_fifteen_are_all_rejected(setup, seed):
+    scene = realistic_scene(setup, 15, np.random.default_rng(seed))
+    samples = scene.problem.samples
+    for i in (1, 3, 5):
+        samples[i].detection = samples[i - 1].detection
+    res = calibrate(scene.problem)
+    assert {1, 3, 5} <= {r.index for r in res.samples_rejected}
+    deg, mm = transform_error(res.X, scene.X_true)
+    assert deg < 0.2 and mm < 1.5
+
+
+@pytest.mark.parametrize("setup", SETUPS)
 def test_a_sample_whose_robot_had_not_settled_is_rejected(setup):
     scene = realistic_scene(setup, 15, np.random.default_rng(2))
     moved = scene.problem.samples[6]
