@@ -14,7 +14,7 @@ sample whose residual is far out of line with the others. Two tools:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from itertools import combinations
 from math import comb
 
@@ -109,14 +109,6 @@ class OutlierFinding:
     reason: str
 
 
-def _finding(position: int, value: float, z: float, med: float, what: str,
-             unit: str) -> OutlierFinding:
-    zs = f"{z:.1f}" if np.isfinite(z) else "far"
-    reason = (f"{what} {value:.2f} {unit} is {zs} sigma above the median ({med:.2f} {unit}) "
-              "of the samples")
-    return OutlierFinding(position=position, z=float(z), reason=reason)
-
-
 def out_of_line(
     value: float,
     reference: Array,
@@ -135,12 +127,14 @@ def out_of_line(
     ref = np.asarray(reference, dtype=float)
     if len(ref) < 3:
         return None
-    med = float(np.median(ref))
-    sigma = 1.4826 * float(np.median(np.abs(ref - med)))
+    _, med, sigma = robust_z(ref)
     z = (value - med) / sigma if sigma > 0 else (np.inf if value > med else 0.0)
-    if z > threshold_sigma and value > min_ratio * med and value > floor:
-        return _finding(-1, value, z, med, what, unit)
-    return None
+    if not (z > threshold_sigma and value > min_ratio * med and value > floor):
+        return None
+    zs = f"{z:.1f}" if np.isfinite(z) else "far"
+    reason = (f"{what} {value:.2f} {unit} is {zs} sigma above the median ({med:.2f} {unit}) "
+              "of the samples")
+    return OutlierFinding(position=-1, z=float(z), reason=reason)
 
 
 def worst_outlier(
@@ -166,8 +160,7 @@ def worst_outlier(
     v = np.asarray(values, dtype=float)
     if len(v) < 3:
         return None
-    z, med, _ = robust_z(v)
     k = int(np.argmax(v))
-    if z[k] > threshold_sigma and v[k] > min_ratio * med and v[k] > floor:
-        return _finding(k, float(v[k]), float(z[k]), med, what, unit)
-    return None
+    found = out_of_line(float(v[k]), v, threshold_sigma=threshold_sigma, min_ratio=min_ratio,
+                        floor=floor, what=what, unit=unit)
+    return None if found is None else replace(found, position=k)
