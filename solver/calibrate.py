@@ -36,6 +36,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -95,8 +96,8 @@ class SolveOptions:
     model_robot_noise : give every sample a flange-pose correction held by a
         prior whose scale is estimated (False: robot poses taken as exact).
     refine_intrinsics : also estimate fx, fy, cx, cy and the distortion; ``"auto"``
-        does so only when held-out views are predicted clearly better with
-        them refined (:func:`select_intrinsics_refinement`).
+        does so only when the corners fit clearly better with them free and
+        held-out views are predicted better (:func:`select_intrinsics_refinement`).
     loss : robust loss of the refinement (``linear``, ``soft_l1``, ``huber``,
         ``cauchy``, ``arctan``), on residuals whitened by their noise scale.
     f_scale : where the robust loss departs from least squares [noise sigmas].
@@ -268,8 +269,9 @@ def check_motion_diversity(motions: list[Array], min_spread_deg: float = 2.0) ->
 def _noise_dict(fit: RefineResult, estimated: NoiseModel, selection: PriorSelection | None,
                 intrinsics_choice: IntrinsicsSelection | None = None) -> dict[str, float]:
     """Noise figures of the result: the estimated scales, the robot-prior factor
-    the solve used, the final variance factor and, when chosen, the held-out
-    RMS with the given and the refined intrinsics."""
+    the solve used, the final variance factor and, when chosen, the
+    intrinsics choice (its likelihood ratio and the held-out RMS with the
+    given and the refined intrinsics)."""
     out = {
         "pixel_px": float(estimated.sigma_px),
         "robot_rotation_deg": float(np.degrees(estimated.sigma_robot_rot_rad)),
@@ -381,9 +383,8 @@ def _fold_fit_args(problem: HandEyeProblem, obs: list[_Obs], pts: list[Detection
 
 
 def heldout_view_mse(
-    problem: HandEyeProblem,
     obs: list[_Obs],
-    fit_fold,
+    fit_fold: Callable[[list[int], list[Detection]], RefineResult],
     k: int = 4,
     max_points: int = 60,
     loo_below: int = LOO_BELOW,
@@ -391,11 +392,11 @@ def heldout_view_mse(
     """Held-out mean squared reprojection error [px^2] of every view.
 
     Up to ``loo_below`` samples the folds are leave-one-out, otherwise ``k``
-    seeded folds. ``fit_fold`` maps the ``refine`` positional arguments of a
-    training set (at most ``max_points`` corners per view, spread over the
-    target) to a :class:`RefineResult`; held-out views are predicted from
-    their reported robot poses with the fit's intrinsics and scored on all
-    their corners.
+    seeded folds. ``fit_fold(train, detections)`` fits the samples ``train``
+    given every sample's detection thinned to at most ``max_points`` corners
+    (spread over the target); held-out views are predicted from their
+    reported robot poses with the fit's intrinsics and scored on all their
+    corners.
     """
     n = len(obs)
     k = n if n <= loo_below else min(k, n)
@@ -473,8 +474,7 @@ def select_robot_prior(
     maximum-likelihood model, are kept. The fold fits start from ``X0``, ``Y0``.
     """
     per_view = {
-        lam: heldout_view_mse(problem, obs,
-                              _fold_refit(problem, obs, intrinsics, X0, Y0, noise, lam, opts),
+        lam: heldout_view_mse(obs, _fold_refit(problem, obs, intrinsics, X0, Y0, noise, lam, opts),
                               k=k, max_points=max_points, loo_below=loo_below)
         for lam in factors
     }
@@ -545,7 +545,7 @@ def select_intrinsics_refinement(
     lr /= max(free.variance_factor, 1e-300)
     significant = lr > float(chi2.ppf(1.0 - level, len(intrinsics_prior_sigma(intrinsics))))
     per_view = {
-        refined: heldout_view_mse(problem, obs, _fold_refit(
+        refined: heldout_view_mse(obs, _fold_refit(
             problem, obs, intrinsics, X0, Y0, noise, factor, opts, refine_intrinsics=refined))
         for refined in (False, True)
     }
