@@ -141,13 +141,25 @@ def test_joint_limit_violation_is_refused_before_anything_is_sent(robot, sim):
     assert sim.status()["safety_mode"] == "NORMAL"
 
 
+def _settled_q(sim, timeout_s: float = 5.0) -> np.ndarray:
+    """The sim's true joints once the arm has come to rest (a protective stop
+    decelerates the arm; the client may hear of the stop before it is still)."""
+    deadline = time.monotonic() + timeout_s
+    truth = sim.truth()
+    while truth["moving"] and time.monotonic() < deadline:
+        time.sleep(0.02)
+        truth = sim.truth()
+    assert not truth["moving"], "the arm did not come to rest after the protective stop"
+    return np.array(truth["q"])
+
+
 def test_protective_stop_mid_move_raises_and_blocks_motion_until_cleared(robot, sim):
     sim.fault("protective_stop", at_move=1)
     with pytest.raises(ProtectiveStop):
         robot.move_joints(POSES[0], 1.05, 1.4)
     state = robot.state()
     assert state.connected and state.protective_stop
-    q_stopped = np.array(sim.truth()["q"])
+    q_stopped = _settled_q(sim)
     moves = sim.status()["moves"]
     with pytest.raises(ProtectiveStop):
         robot.move_joints(POSES[1], 1.05, 1.4)
