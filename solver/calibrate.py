@@ -375,6 +375,12 @@ def choose_prior_factor(per_view_mse: dict[float, Array], min_z: float = 1.0) ->
     return max(lam for lam in qualifying if z(mse, best, lam) <= 1.0)
 
 
+def _robot_scaled(noise: NoiseModel, factor: float) -> NoiseModel:
+    """``noise`` with both robot scales multiplied by ``factor``."""
+    return NoiseModel(noise.sigma_px, noise.sigma_robot_rot_rad * factor,
+                      noise.sigma_robot_trans_m * factor)
+
+
 def _fold_fit_args(problem: HandEyeProblem, obs: list[_Obs], pts: list[Detection],
                    train: list[int], intrinsics: Intrinsics, X0: Array, Y0: Array) -> tuple:
     return (problem.setup, [obs[i].sample.T_base_flange for i in train],
@@ -424,8 +430,7 @@ def _fold_refit(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Intrinsics
             return refine(*args, model_robot_noise=False, refine_intrinsics=refine_intrinsics,
                           loss=opts.loss, f_scale=opts.f_scale, noise=noise,
                           max_vce_iterations=3, polish=False, max_iterations=5)
-        scaled = NoiseModel(noise.sigma_px, noise.sigma_robot_rot_rad * factor,
-                            noise.sigma_robot_trans_m * factor)
+        scaled = _robot_scaled(noise, factor)
         return refine(*args, model_robot_noise=True, refine_intrinsics=refine_intrinsics,
                       loss=opts.loss, f_scale=opts.f_scale, noise=scaled, estimate_noise=False,
                       polish=False, max_iterations=5)
@@ -437,11 +442,9 @@ def _fixed_noise_fit(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Intri
                      opts: SolveOptions, refine_intrinsics: bool) -> RefineResult:
     """A light fit of all samples with the noise scales held (robot prior
     scaled by ``factor``, 0: robot exact), so that square sums compare."""
-    args = (problem.setup, [o.sample.T_base_flange for o in obs],
-            [o.detection.points_target_m for o in obs], [o.detection.corners_px for o in obs],
-            intrinsics, X0, Y0)
-    scaled = NoiseModel(noise.sigma_px, noise.sigma_robot_rot_rad * factor,
-                        noise.sigma_robot_trans_m * factor)
+    args = _fold_fit_args(problem, obs, [o.detection for o in obs], list(range(len(obs))),
+                          intrinsics, X0, Y0)
+    scaled = _robot_scaled(noise, factor)
     return refine(*args, model_robot_noise=factor > 0.0, refine_intrinsics=refine_intrinsics,
                   loss=opts.loss, f_scale=opts.f_scale, noise=scaled, estimate_noise=False,
                   polish=False, max_iterations=5)
@@ -583,8 +586,7 @@ def _refit_with_prior(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Intr
     if factor == 0.0:
         return refine(*args, model_robot_noise=False, refine_intrinsics=opts.refine_intrinsics,
                       loss=opts.loss, f_scale=opts.f_scale, noise=noise)
-    scaled = NoiseModel(noise.sigma_px, noise.sigma_robot_rot_rad * factor,
-                        noise.sigma_robot_trans_m * factor)
+    scaled = _robot_scaled(noise, factor)
     fit = refine(*args, model_robot_noise=True, refine_intrinsics=opts.refine_intrinsics,
                  loss=opts.loss, f_scale=opts.f_scale, noise=scaled, estimate_noise=False)
     return fit
