@@ -9,10 +9,11 @@
    triples, :mod:`solver.outliers`) as the start.
 4. Refinement on the image corners with the robot's pose error modelled and
    the noise scales estimated from the data (:mod:`solver.refine`).
-5. Outliers: samples grossly off the robust start (:data:`GROSS_FACTOR`)
-   are first held aside, and rejected with the reason if the refinement of
-   the others confirms it (one gross outlier can drag a refinement of all
-   samples with it). Then, while the worst sample's reprojection RMS is far
+5. Outliers: when some sample is grossly off the robust start
+   (:data:`GROSS_FACTOR`), it and every sample the robust start did not fit
+   are first held aside; each is rejected with the reason if the refinement
+   of the others confirms it, and used otherwise (one gross outlier can drag
+   a refinement of all samples with it). Then, while the worst sample's reprojection RMS is far
    above the others', it is rejected with the reason and the solve
    repeated; again after a change of the robot prior (step 6), except when
    that prior was chosen by leave-one-out (few samples): a weaker prior
@@ -521,26 +522,31 @@ def select_intrinsics_refinement(
     opts: SolveOptions,
     min_z: float = 1.0,
     level: float = INTRINSICS_TEST_LEVEL,
+    test_factor: float | None = None,
 ) -> IntrinsicsSelection:
     """Choose whether to refine the intrinsics jointly with the unknowns.
 
     Refinement adds nine unknowns (fisheye: eight), so it is chosen only when
-    the data show the given intrinsics to be wrong by two tests, both with
-    the robot prior scaled by ``factor``:
+    the data show the given intrinsics to be wrong by two tests:
 
     - the corners fit clearly better: the likelihood-ratio statistic of the
-      full-data fits exceeds the chi-square quantile at ``level``. A lens
-      model that is off distorts the pattern within each view, which no
-      change of pose can absorb; a pose-dependent robot error does not.
-    - held-out views are predicted better by the paired tests of
-      :func:`choose_prior_factor` at ``min_z`` (:func:`heldout_view_mse`).
+      full-data fits, with the robot prior scaled by ``test_factor``
+      (default ``factor``), exceeds the chi-square quantile at ``level``. A
+      lens model that is off distorts the pattern within each view, which no
+      change of pose can absorb. The test is only as good as its noise
+      model: with the robot taken as exact, random robot error shows in the
+      corners, and refined intrinsics absorb part of it.
+    - held-out views, with the robot prior scaled by ``factor``, are
+      predicted better by the paired tests of :func:`choose_prior_factor`
+      at ``min_z`` (:func:`heldout_view_mse`).
 
     On synthetic scenes with exact intrinsics and a 30 % systematic robot
     error the held-out test alone picked refinement in 3 of 24 scenes, each
-    time at 4x the camera error; the likelihood ratio stayed below 6 there
-    and above 90 on the real ViSP sets.
+    time at 4x the camera error; the likelihood ratio stayed at most 21
+    there and was 23-1091 on the folds of the real ViSP sets.
     """
-    full = {refined: _fixed_noise_fit(problem, obs, intrinsics, X0, Y0, noise, factor, opts,
+    lr_factor = factor if test_factor is None else test_factor
+    full = {refined: _fixed_noise_fit(problem, obs, intrinsics, X0, Y0, noise, lr_factor, opts,
                                       refined)
             for refined in (False, True)}
     given, free = full[False], full[True]
@@ -637,7 +643,8 @@ def _choose_intrinsics(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Int
                        selection: PriorSelection | None, opts: SolveOptions
                        ) -> tuple[RefineResult, IntrinsicsSelection | None]:
     """With ``refine_intrinsics="auto"``, refit with the intrinsics refined when
-    held-out views say so (:func:`select_intrinsics_refinement`); skipped with
+    the corners under the estimated noise and the held-out views under the
+    chosen robot prior say so (:func:`select_intrinsics_refinement`); skipped with
     fewer than ``min_samples_for_selection`` samples or target poses given
     without corners."""
     if (opts.refine_intrinsics != "auto" or not opts.refine
@@ -646,7 +653,7 @@ def _choose_intrinsics(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Int
     unselected = 1.0 if opts.model_robot_noise else 0.0
     factor = selection.factor if selection is not None else unselected
     choice = select_intrinsics_refinement(problem, obs, intrinsics, fit.X, fit.Y, estimated,
-                                          factor, opts)
+                                          factor, opts, test_factor=unselected)
     if choice.refined:
         fit = _refit_at(problem, obs, intrinsics, fit, estimated, factor,
                         replace(opts, refine_intrinsics=True))
@@ -722,17 +729,18 @@ def calibrate(problem: HandEyeProblem, options: SolveOptions | None = None) -> H
 
     auto_intrinsics = opts.refine_intrinsics == "auto"
     fixed = replace(opts, refine_intrinsics=False) if auto_intrinsics else opts
-    suspects = []
+    held: list[int] = []
     if start.residuals is not None:
         gross = GROSS_FACTOR * float(np.median(start.residuals))
-        suspects = [i for i in active if start.residuals[i] > gross]
-    if (opts.refine and opts.reject_outliers and max_reject > 0 and suspects
-            and len(obs) - len(suspects) >= max(3, opts.min_samples)):
-        active = [i for i in active if start.inliers[i]]
+        if np.any(start.residuals > gross):
+            held = [i for i in active if start.residuals[i] > gross or not start.inliers[i]]
+    if (opts.refine and opts.reject_outliers and max_reject > 0 and held
+            and len(obs) - len(held) >= max(3, opts.min_samples)):
+        active = [i for i in active if i not in held]
         fit = _fit(problem, [obs[i] for i in active], intr, X, Y, fixed)
         X, Y = fit.X, fit.Y
         reference = np.array([rms_px(fit, i) for i in active])
-        for rms, i in sorted(((rms_px(fit, i), i) for i in suspects), reverse=True):
+        for rms, i in sorted(((rms_px(fit, i), i) for i in held), reverse=True):
             finding = None
             if len(outliers) < max_reject:
                 finding = out_of_line(rms, reference, threshold_sigma=opts.outlier_sigma,

@@ -91,6 +91,17 @@ def test_a_stale_frame_among_six_samples_is_rejected_and_does_not_drag_the_solve
 
 
 @pytest.mark.parametrize("setup", SETUPS)
+@pytest.mark.parametrize("seed", [101, 102])
+def test_every_sample_is_used_or_rejected_with_a_reason_when_one_is_held_aside(setup, seed):
+    scene = realistic_scene(setup, 6, np.random.default_rng(seed))
+    samples = scene.problem.samples
+    samples[4].detection = samples[3].detection
+    res = calibrate(scene.problem)
+    assert res.samples_used == [0, 1, 2, 3, 5]
+    assert [r.index for r in res.samples_rejected] == [4]
+
+
+@pytest.mark.parametrize("setup", SETUPS)
 @pytest.mark.parametrize("seed", [102, 104])
 def test_three_stale_frames_among_fifteen_are_all_rejected(setup, seed):
     scene = realistic_scene(setup, 15, np.random.default_rng(seed))
@@ -302,6 +313,15 @@ def test_default_solve_keeps_intrinsics_that_are_right(setup):
     assert res.noise["intrinsics_refined"] == 0.0
     np.testing.assert_array_equal(res.intrinsics.K, scene.problem.intrinsics.K)
     assert "+intrinsics" not in res.method
+
+
+@pytest.mark.parametrize(("setup", "seed"), [("eye_to_hand", 6), ("eye_in_hand", 5)])
+def test_a_weaker_robot_prior_does_not_make_right_intrinsics_look_wrong(setup, seed):
+    scene = realistic_scene(setup, 6, np.random.default_rng(seed))
+    res = calibrate(scene.problem)
+    assert res.noise["robot_prior_factor"] < 1.0
+    assert res.noise["intrinsics_refined"] == 0.0
+    np.testing.assert_array_equal(res.intrinsics.K, scene.problem.intrinsics.K)
 
 
 @pytest.mark.parametrize("setup", SETUPS)
