@@ -38,6 +38,12 @@ NO_EFFECT_COMMANDS = frozenset({7, 8, 13, 14, 15, 16, 17, 18, 19, 20, 21, 35, 42
 STOP_SCRIPT = 255
 READY = 1
 DONE = 2
+PROGRAM_START_S = 0.05
+"""Wall-clock time from the upload of the control program to the first
+command its main loop reads. A real controller takes longer to compile the
+~42 kB program; without this delay the emulation could read a command register
+whose clear the client sent on the RTDE socket just before the upload (after
+``stopScript()``, the stale 255 would stop the new program at once)."""
 
 _OFFSET_RE = {
     "float": re.compile(r"# float register offset\n(\d+)"),
@@ -89,6 +95,7 @@ class ControlScript:
         self.async_motion: Motion | None = None
         self.stop_motion: Motion | None = None
         self.commands_processed = 0
+        self.reads_from = ctl.now() + PROGRAM_START_S * ctl.time_scale
         self._write_async(-1)
         self._out_int(0, READY)
 
@@ -124,7 +131,7 @@ class ControlScript:
     def tick(self, t: float) -> None:
         """Run the main loop up to sim time ``t`` (called on every input and sample)."""
         ctl = self.ctl
-        if ctl.program is not self:
+        if ctl.program is not self or t < self.reads_from:
             return
         self._advance_threads(t)
         if self.pending is not None:

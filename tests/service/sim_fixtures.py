@@ -159,7 +159,8 @@ def start_sim_controller(
 
 
 _CLIENT_PRELUDE = """
-import json, os, socket, sys, time
+import faulthandler, json, os, socket, sys, time
+faulthandler.dump_traceback_later({dump_after_s}, exit=True)
 import dashboard_client, rtde_control, rtde_receive
 HOST = {host!r}
 OUT = {{}}
@@ -191,10 +192,12 @@ def run_client(
     Raises
     ------
     AssertionError
-        If the client crashes, raises or does not finish within ``timeout_s``.
+        If the client crashes, raises or does not finish within ``timeout_s``
+        (5 s before that, a client that hangs prints its Python stack).
     """
     program = (
-        _CLIENT_PRELUDE.format(host=host, control_port=control_port)
+        _CLIENT_PRELUDE.format(host=host, control_port=control_port,
+                               dump_after_s=max(1.0, timeout_s - 5.0))
         + textwrap.dedent(code)
         + _CLIENT_EPILOGUE
     )

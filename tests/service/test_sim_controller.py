@@ -14,6 +14,7 @@ from planner.models import get_model
 from service.sim.controller import SimController
 from service.sim.rtde_motion import ErrorModel, JointMove, StopMotion, trapezoid_sample
 from service.sim.rtde_protocol import OUTPUT_TYPES, PacketReader, Recipe, packet
+from service.sim.rtde_script import PROGRAM_START_S
 from solver.transforms import pose_to_transform
 from tests.service import sim_fixtures
 from tests.service.sim_fixtures import run_client
@@ -23,6 +24,7 @@ shared_sim_controller = sim_fixtures.shared_sim_controller
 
 pytestmark = [pytest.mark.timeout(90), pytest.mark.usefixtures("hard_timeout")]
 
+PROGRAM = "def rtde_control():\n    # float register offset\n0\nend\n"
 Q_A = [0.3, -1.4, 1.4, -1.5, -1.5, 0.1]
 Q_HOME = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]
 
@@ -39,7 +41,8 @@ def _controller(**kwargs) -> tuple[SimController, _Clock]:
     ctl = SimController("ur5e", **kwargs)
     clock = _Clock()
     ctl.now = clock  # type: ignore[method-assign]
-    ctl.start_program("def rtde_control():\n    # float register offset\n0\nend\n")
+    ctl.start_program(PROGRAM)
+    clock.t = PROGRAM_START_S * ctl.time_scale
     return ctl, clock
 
 
@@ -202,6 +205,18 @@ def test_stop_script_command_ends_the_program():
     _command(ctl, 255)
     assert ctl.program is None
     assert ctl.runtime_state == 1
+
+
+def test_a_new_program_does_not_act_on_a_stop_cleared_during_its_start_up():
+    ctl, clock = _controller()
+    _command(ctl, 255)
+    ctl.start_program(PROGRAM)
+    clock.t += 0.5 * PROGRAM_START_S * ctl.time_scale
+    ctl.update()
+    _command(ctl, 0)
+    clock.t += PROGRAM_START_S * ctl.time_scale
+    ctl.update()
+    assert ctl.program is not None and ctl.runtime_state == 2
 
 
 def test_truth_reports_the_physical_flange_and_status_the_modes():
