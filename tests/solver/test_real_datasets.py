@@ -8,7 +8,7 @@ judge (per-shuffle differences of +-2 px between methods): they are compared
 on the mean over ten fold shuffles, as ``benchmarks/accuracy.py`` reports it;
 the KUKA set (28 views, a wide margin) on three.
 
-ViSP eye-to-hand is a known miss: 1.2 % above HORAUD on the ten-shuffle mean
+ViSP eye-to-hand is a known miss: 1.5 % above HORAUD on the ten-shuffle mean
 (issue 2). Its test is a strict expected failure, so that it reports when the
 solver starts to meet the target there.
 """
@@ -30,7 +30,7 @@ SEEDS = {
 NAMES = [
     "visp-franka-eye-in-hand",
     pytest.param("visp-franka-eye-to-hand", marks=pytest.mark.xfail(
-        strict=True, reason="known miss: 1.2 % above HORAUD on the ten-shuffle mean (issue 2)")),
+        strict=True, reason="known miss: 1.5 % above HORAUD on the ten-shuffle mean (issue 2)")),
     "rwhe-kuka2-eye-in-hand",
 ]
 
