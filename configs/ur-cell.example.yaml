@@ -68,6 +68,10 @@ plan:
 
 solve:
   model_robot_noise: true
+  # auto: how strongly the reported flange poses hold is chosen by held-out
+  # views; estimated: the robot noise estimated from the data is kept (better
+  # with few stations, about 12 or fewer, of an arm whose pose error is random)
+  robot_prior: auto
   # auto: refine the camera intrinsics jointly only when the corners fit clearly
   # better with them free and held-out views are predicted better (a lens
   # calibration that is off); true: always; false: keep camera.K/dist as given

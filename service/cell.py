@@ -19,6 +19,7 @@ def solve_options(config: CellConfig) -> SolveOptions:
     """How this cell's data is solved, with the arm's accuracy as a systematic term."""
     return SolveOptions(
         model_robot_noise=config.solve.model_robot_noise,
+        robot_prior=config.solve.robot_prior,
         refine_intrinsics=config.solve.refine_intrinsics,
         robot_accuracy_mm=config.robot.absolute_accuracy_mm,
         robot_accuracy_deg=config.robot.absolute_accuracy_deg,

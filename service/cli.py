@@ -55,6 +55,11 @@ def _progress(total: int, desc: str, enabled: bool):
 
 # --- solve ------------------------------------------------------------------
 INTRINSICS_CHOICES: dict[str, bool | str] = {"keep": False, "refine": True, "auto": "auto"}
+ROBOT_PRIOR_CHOICES: dict[str, dict] = {
+    "auto": {"robot_prior": "auto"},
+    "estimated": {"robot_prior": "estimated"},
+    "exact": {"model_robot_noise": False},
+}
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
@@ -73,7 +78,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
     )
     result = solve(prepared, SolveOptions(refine_intrinsics=INTRINSICS_CHOICES[args.intrinsics],
                                           robot_accuracy_mm=args.robot_accuracy_mm,
-                                          robot_accuracy_deg=args.robot_accuracy_deg))
+                                          robot_accuracy_deg=args.robot_accuracy_deg,
+                                          **ROBOT_PRIOR_CHOICES[args.robot_prior]))
     out = result_json(result, prepared)
     if args.json:
         print(_dump(out))
@@ -277,6 +283,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="keep the dataset's camera intrinsics, refine them jointly with the "
                         "hand-eye unknowns, or refine them only when the data show them to be "
                         "off (default: auto)")
+    s.add_argument("--robot-prior", choices=list(ROBOT_PRIOR_CHOICES), default="auto",
+                   help="how the reported flange poses are trusted: the prior strength chosen by "
+                        "held-out views (auto), the robot noise estimated from the data "
+                        "(estimated; better with few samples of an arm whose error is random), "
+                        "or the poses taken as exact (exact) (default: auto)")
     s.add_argument("--robot-accuracy-mm", type=float, default=0.0,
                    help="the arm's absolute accuracy (1 sigma) added to the uncertainty [mm]")
     s.add_argument("--robot-accuracy-deg", type=float, default=0.0,

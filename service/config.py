@@ -156,6 +156,7 @@ class PlanConfig(_Strict):
 
 class SolveConfig(_Strict):
     model_robot_noise: bool = True
+    robot_prior: Literal["auto", "estimated"] = "auto"
     refine_intrinsics: bool | Literal["auto"] = "auto"
 
 

@@ -113,7 +113,9 @@ class SolveOptions:
     min_axis_spread_deg : the relative rotation axes must spread at least this much.
     robot_prior : ``"auto"`` chooses the robot-prior scale by cross-validation
         (:func:`select_robot_prior`); ``"estimated"`` keeps the scales estimated
-        by variance components.
+        by variance components (better for few samples of an arm whose pose
+        error is random: the choice by leave-one-out then often picks a weaker
+        prior by chance).
     min_samples_for_selection : fewest used samples for the ``"auto"`` choice.
     prior_selection_min_z : paired standard errors by which a weaker robot prior
         must predict held-out views better to be chosen (:func:`choose_prior_factor`);
@@ -145,6 +147,9 @@ class SolveOptions:
         if self.refine_intrinsics not in (True, False, "auto"):
             raise ValueError(f"refine_intrinsics must be true, false or 'auto', got "
                              f"{self.refine_intrinsics!r}")
+        if self.robot_prior not in ("auto", "estimated"):
+            raise ValueError(f"robot_prior must be 'auto' or 'estimated', got "
+                             f"{self.robot_prior!r}")
 
 
 @dataclass

@@ -88,6 +88,16 @@ def test_solve_refines_the_intrinsics_only_when_asked_or_needed(rendered_dataset
     assert chosen == {"keep": False, "refine": True, "auto": False}
 
 
+def test_solve_trusts_the_robot_poses_as_the_robot_prior_flag_says(rendered_dataset):
+    seen = {}
+    for flag in ("auto", "estimated", "exact"):
+        r = run("solve", str(rendered_dataset), "--json", "--robot-prior", flag)
+        assert r.returncode == 0, r.stderr
+        out = json.loads(r.stdout)
+        seen[flag] = ("+robot_noise" in out["method"], "robot_prior_factor" in out["noise"])
+    assert seen == {"auto": (True, True), "estimated": (True, False), "exact": (False, False)}
+
+
 def test_missing_dataset_is_one_line_naming_the_file(tmp_path):
     r = run("solve", str(tmp_path / "nothing"), "--json")
     assert r.returncode == 2

@@ -128,6 +128,22 @@ def test_intrinsics_refinement_is_true_false_or_auto_and_reaches_the_solver(valu
     assert solve_options(parse_config(data, "cell.yaml")).refine_intrinsics == expected
 
 
+@pytest.mark.parametrize("value", ["auto", "estimated"])
+def test_robot_prior_choice_reaches_the_solver(value):
+    from service.cell import solve_options
+
+    data = _sim()
+    data["solve"]["robot_prior"] = value
+    assert solve_options(parse_config(data, "cell.yaml")).robot_prior == value
+
+
+def test_unknown_robot_prior_names_the_key():
+    data = _sim()
+    data["solve"]["robot_prior"] = "exact"
+    with pytest.raises(ConfigError, match="solve.robot_prior"):
+        parse_config(data, "cell.yaml")
+
+
 def test_unknown_intrinsics_refinement_names_the_key():
     data = _sim()
     data["solve"]["refine_intrinsics"] = "sometimes"

@@ -340,6 +340,11 @@ def test_refine_intrinsics_accepts_only_true_false_or_auto():
         SolveOptions(refine_intrinsics="sometimes")
 
 
+def test_robot_prior_accepts_only_auto_or_estimated():
+    with pytest.raises(ValueError, match="robot_prior"):
+        SolveOptions(robot_prior="exact")
+
+
 def test_robot_exact_solve_that_refines_the_intrinsics_reports_a_finite_uncertainty():
     import warnings
 
