@@ -13,9 +13,9 @@
    (:data:`GROSS_FACTOR`), it and every sample the robust start did not fit
    are first held aside; each is rejected with the reason if the refinement
    of the others confirms it, and used otherwise (one gross outlier can drag
-   a refinement of all samples with it). Then, while the worst sample's reprojection RMS is far
-   above the others', it is rejected with the reason and the solve
-   repeated; again after a change of the robot prior (step 6), except when
+   a refinement of all samples with it). Then, while the worst sample's
+   reprojection RMS is far above the others', it is rejected with the
+   reason and the solve repeated; again after a change of the robot prior (step 6), except when
    that prior was chosen by leave-one-out (few samples): a weaker prior
    moves the residuals of good samples too, and on few views their spread
    is then no evidence of a wrong sample. With exactly as many samples as
