@@ -278,8 +278,14 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--robot-prior", choices=("auto", "estimated"), default="auto",
                     help="the solve's robot-prior choice (SolveOptions.robot_prior); "
                          "'estimated' separates the planner from the prior selection")
+    ap.add_argument("--pixel-noise-px", type=float, default=None,
+                    help="corner noise the planner weighs stations by and the synthetic corners "
+                         "carry [px] (default: the config's; the rendered images have ~0.004)")
     args = ap.parse_args(argv)
     cells = [load_cell(p) for p in CONFIGS]
+    if args.pixel_noise_px is not None:
+        cells = [dataclasses.replace(c, request=dataclasses.replace(
+            c.request, pixel_noise_px=args.pixel_noise_px)) for c in cells]
     if args.no_solve:
         print_table("predicted only", cells, args.trials, None, args.jobs)
     else:
