@@ -78,13 +78,17 @@ def test_a_stale_frame_is_rejected_with_a_reason_and_the_rest_solve(setup):
     assert shown[4].reprojection_rms_px > 5 * shown[3].reprojection_rms_px
 
 
-@pytest.mark.parametrize("setup", SETUPS)
-@pytest.mark.parametrize("seed", [0, 4])
-def test_a_stale_frame_among_six_samples_is_rejected_and_does_not_drag_the_solve(setup, seed):
+def _six_with_sample_4_stale(setup, seed):
     scene = realistic_scene(setup, 6, np.random.default_rng(seed))
     samples = scene.problem.samples
     samples[4].detection = samples[3].detection
-    res = calibrate(scene.problem)
+    return scene, calibrate(scene.problem)
+
+
+@pytest.mark.parametrize("setup", SETUPS)
+@pytest.mark.parametrize("seed", [0, 4])
+def test_a_stale_frame_among_six_samples_is_rejected_and_does_not_drag_the_solve(setup, seed):
+    scene, res = _six_with_sample_4_stale(setup, seed)
     assert [r.index for r in res.samples_rejected] == [4]
     deg, mm = transform_error(res.X, scene.X_true)
     assert deg < 0.2 and mm < 1.0
@@ -93,10 +97,7 @@ def test_a_stale_frame_among_six_samples_is_rejected_and_does_not_drag_the_solve
 @pytest.mark.parametrize("setup", SETUPS)
 @pytest.mark.parametrize("seed", [101, 102])
 def test_every_sample_is_used_or_rejected_with_a_reason_when_one_is_held_aside(setup, seed):
-    scene = realistic_scene(setup, 6, np.random.default_rng(seed))
-    samples = scene.problem.samples
-    samples[4].detection = samples[3].detection
-    res = calibrate(scene.problem)
+    _, res = _six_with_sample_4_stale(setup, seed)
     assert res.samples_used == [0, 1, 2, 3, 5]
     assert [r.index for r in res.samples_rejected] == [4]
 
