@@ -738,7 +738,7 @@ def calibrate(problem: HandEyeProblem, options: SolveOptions | None = None) -> H
     if start.residuals is not None:
         gross = GROSS_FACTOR * float(np.median(start.residuals))
         if np.any(start.residuals > gross):
-            held = [i for i in active if start.residuals[i] > gross or not start.inliers[i]]
+            held = [i for i in active if not start.inliers[i]]
     if (opts.refine and opts.reject_outliers and max_reject > 0 and held
             and len(obs) - len(held) >= max(3, opts.min_samples)):
         active = [i for i in active if i not in held]
