@@ -25,7 +25,7 @@ Each set gets
   per-axis 1-sigma.
 
 Last, the time to plan 15 from 2,000 candidates (whole ``plan_poses`` and the
-greedy selection alone).
+selection alone: greedy D-optimal and exchange).
 
 Run by hand::
 
@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import multiprocessing
 import statistics
 import sys
@@ -55,6 +56,7 @@ sys.path.insert(0, str(ROOT))
 from planner.candidates import camera_target_from_flange, generate_candidates  # noqa: E402
 from planner.plan import PlanRequest, plan_poses, predicted_sigma  # noqa: E402
 from planner.selection import (  # noqa: E402
+    exchange_d_optimal,
     greedy_d_optimal,
     information_factors,
     prior_information,
@@ -104,33 +106,35 @@ class Shooter:
     ``rendered``: the corners are detected in a rendered image; ``synthetic``:
     they are the true projections plus Gaussian noise of the request's
     ``pixel_noise_px``. Either way the reported flange pose carries the
-    request's robot noise.
+    request's robot noise. A station's noise draws depend only on ``seed`` and
+    its pose, so the baselines see the same draws whatever the planner picks.
     """
 
-    def __init__(self, cell: Cell, rng: np.random.Generator, mode: str,
-                 robot_prior: str = "auto"):
-        self.cell, self.rng, self.mode = cell, rng, mode
+    def __init__(self, cell: Cell, seed: int, mode: str, robot_prior: str = "auto"):
+        self.cell, self.seed, self.mode = cell, seed, mode
         self.options = SolveOptions(robot_prior=robot_prior)
         self.cache: dict[bytes, Sample] = {}
         self.ids, self.points = target_points(cell.request.target)
 
-    def _detection(self, C: np.ndarray) -> Detection | None:
+    def _detection(self, C: np.ndarray, rng: np.random.Generator) -> Detection | None:
         r = self.cell.request
         if self.mode == "rendered":
-            image = render_target(r.target, r.intrinsics, C, self.cell.render, self.rng)
+            image = render_target(r.target, r.intrinsics, C, self.cell.render, rng)
             return detect_target(image, r.target)
         uv = project_points(self.points, C, r.intrinsics)
-        uv = uv + self.rng.normal(0.0, r.pixel_noise_px, uv.shape)
+        uv = uv + rng.normal(0.0, r.pixel_noise_px, uv.shape)
         return Detection(uv, self.points, self.ids)
 
     def sample(self, T_base_flange: np.ndarray) -> Sample:
         key = np.asarray(T_base_flange).tobytes()
         if key not in self.cache:
             c, r = self.cell, self.cell.request
+            station = int.from_bytes(hashlib.blake2b(key, digest_size=8).digest(), "little")
+            rng = np.random.default_rng([self.seed, station])
             C = camera_target_from_flange(r.setup, c.X_true, c.Y_true, T_base_flange)
-            detection = self._detection(C)
-            noise = np.concatenate([self.rng.normal(0, r.robot_rot_noise_rad, 3),
-                                    self.rng.normal(0, r.robot_trans_noise_m, 3)])
+            detection = self._detection(C, rng)
+            noise = np.concatenate([rng.normal(0, r.robot_rot_noise_rad, 3),
+                                    rng.normal(0, r.robot_trans_noise_m, 3)])
             self.cache[key] = Sample(T_base_flange=T_base_flange @ se3_exp(noise),
                                      detection=detection)
         return self.cache[key]
@@ -181,7 +185,7 @@ def run_trial(args: tuple[Cell, int, str | None, str]
               ) -> list[tuple[int, str, int, dict, tuple | None]]:
     """Predicted sigma and (unless ``mode`` is None) solve error of every set of one trial."""
     cell, trial, mode, robot_prior = args
-    shooter = Shooter(cell, np.random.default_rng(1000 + trial), mode or "synthetic", robot_prior)
+    shooter = Shooter(cell, 1000 + trial, mode or "synthetic", robot_prior)
     out = []
     for n, method, stations in trial_sets(cell, trial):
         pred = predicted_sigma(cell.request, stations)
@@ -244,7 +248,7 @@ def timing(cell: Cell, repeats: int = 5) -> tuple[float, float, int]:
     select = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        greedy_d_optimal(L, 15, prior)
+        exchange_d_optimal(L, greedy_d_optimal(L, 15, prior), prior)
         select.append(time.perf_counter() - t0)
     return statistics.median(whole), statistics.median(select), len(cands)
 
@@ -294,10 +298,10 @@ def main(argv: list[str]) -> int:
         if args.trials > 0:
             print_table(f"rendered images, robot prior {args.robot_prior}", cells, args.trials,
                         "rendered", args.jobs, args.robot_prior)
-    print(f"{'setup':<12} {'feasible':>8} {'plan 15 of 2000 [s]':>20} {'greedy selection [s]':>21}")
+    print(f"{'setup':<12} {'feasible':>8} {'plan 15 of 2000 [s]':>20} {'selection [s]':>14}")
     for cell in cells:
         whole, select, feasible = timing(cell)
-        print(f"{cell.name:<12} {feasible:>8} {whole:>20.3f} {select:>21.4f}")
+        print(f"{cell.name:<12} {feasible:>8} {whole:>20.3f} {select:>14.4f}")
     return 0
 
 
