@@ -2,11 +2,11 @@
 
 :func:`plan_poses` samples ``n_candidates`` stations in the camera's view
 (:mod:`planner.candidates`), keeps the safe and reachable ones on the home
-configuration's IK branch, picks ``n_poses`` of them by greedy D-optimal design
-on the Fisher information of ``X`` and ``Y`` (:mod:`planner.selection`), and
-orders them into a short joint-space tour from and back to home
-(:mod:`planner.ordering`) whose every moveJ leg passes
-:func:`planner.safety.check_path`. Legs that fail are avoided by re-ordering;
+configuration's IK branch, picks ``n_poses`` of them by D-optimal design
+(greedy, then single-swap exchange) on the Fisher information of ``X`` and
+``Y`` (:mod:`planner.selection`), and orders them into a short joint-space
+tour from and back to home (:mod:`planner.ordering`) whose every moveJ leg
+passes :func:`planner.safety.check_path`. Legs that fail are avoided by re-ordering;
 a station that cannot be joined safely is replaced by the next best one.
 
 Frames: ``X_guess = T_cammount_camera`` and ``Y_guess = T_tgtmount_target``
@@ -32,6 +32,7 @@ from planner.safety import Envelope, check_configuration, check_path
 from planner.selection import (
     SIGMA_KEYS,
     StationJacobians,
+    exchange_d_optimal,
     greedy_d_optimal,
     information_factors,
     invert_batch,
@@ -284,8 +285,11 @@ def _order_safely(
         worst = max(counts, key=counts.get)
         excluded[worst] = True
         kept = [s for s in selected if s != worst]
-        replacement = greedy_d_optimal(
-            factors, len(selected), prior, chosen=kept, allowed=~excluded
+        replacement = exchange_d_optimal(
+            factors,
+            greedy_d_optimal(factors, len(selected), prior, chosen=kept, allowed=~excluded),
+            prior,
+            allowed=~excluded,
         )
         if len(replacement) < len(selected):
             break
@@ -349,7 +353,8 @@ def plan_poses(request: PlanRequest) -> Plan:
         np.radians(request.X_guess_rot_err_deg), request.X_guess_trans_err_m,
         np.radians(request.Y_guess_rot_err_deg), request.Y_guess_trans_err_m,
     )
-    selected = greedy_d_optimal(factors, request.n_poses, prior)
+    selected = exchange_d_optimal(factors, greedy_d_optimal(factors, request.n_poses, prior),
+                                  prior)
     order, q_run, notes = _order_safely(request, cands, selected, factors, prior)
     path = np.vstack([request.q_home, q_run, request.q_home])
     travel = sum(

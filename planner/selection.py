@@ -29,7 +29,8 @@ Greedy D-optimal design: each step adds the station that most increases
 ``log det(F0 + Σ F_k)``, with ``F0`` a weak prior (the guess uncertainty). The
 gain of a candidate is ``log det(I_6 + L_kᵀ inv(F) L_k)`` by the matrix
 determinant lemma, with ``F_k = L_k L_kᵀ`` (``L_k`` 12x6), batched over all
-candidates.
+candidates. Then single swaps of a picked for an unpicked station (Fedorov
+exchange) while one raises the log-det.
 """
 
 from __future__ import annotations
@@ -215,6 +216,73 @@ def greedy_d_optimal(
         picked.append(best)
         free[best] = False
         F = F + L[best] @ L[best].T
+    return picked
+
+
+def exchange_d_optimal(
+    factors: Array,
+    picked: list[int],
+    prior: Array,
+    allowed: np.ndarray | None = None,
+    max_swaps: int | None = None,
+    rel_tol: float = 1e-6,
+) -> list[int]:
+    """Improve a station set by single swaps (Fedorov exchange) until none helps.
+
+    Each step makes the swap of one picked station for one allowed unpicked
+    station that most increases ``log det(prior + Σ L_k L_kᵀ)``. A swap of
+    ``s`` for ``c`` changes it by
+    ``log det(I + L_cᵀ inv(F_s) L_c) - log det(I + L_sᵀ inv(F_s) L_s)`` with
+    ``F_s = F - L_s L_sᵀ`` (matrix determinant lemma), batched over candidates.
+    Greedy selection commits to its first picks while the prior still
+    dominates; the exchange revisits them.
+
+    Parameters
+    ----------
+    factors : (K, 12, r) information factors.
+    picked : the starting set (e.g. from :func:`greedy_d_optimal`).
+    prior : (12, 12) prior information (positive definite).
+    allowed : (K,) mask of stations that may be swapped in.
+    max_swaps : at most this many swaps (default ``10 * len(picked)``).
+    rel_tol : a swap must raise the log-det by more than this share of its
+        magnitude (at least ``rel_tol`` absolute).
+
+    Returns
+    -------
+    The improved set, with each swapped-in station in the place of the one
+    it replaced.
+    """
+    L = np.asarray(factors, dtype=float)
+    K, _, r = L.shape
+    picked = list(picked)
+    if not picked:
+        return picked
+    free = np.ones(K, dtype=bool) if allowed is None else np.asarray(allowed, dtype=bool).copy()
+    free[picked] = False
+    F = np.asarray(prior, dtype=float) + sum((L[k] @ L[k].T for k in picked), np.zeros((12, 12)))
+    eye = np.eye(r)
+    LT = np.swapaxes(L, 1, 2)
+    limit = 10 * len(picked) if max_swaps is None else max_swaps
+    for _ in range(limit):
+        if not free.any():
+            break
+        tol = rel_tol * max(1.0, abs(log_det(F)))
+        best_change, best_j, best_c = tol, -1, -1
+        for j, s in enumerate(picked):
+            Pinv = np.linalg.inv(F - L[s] @ L[s].T)
+            sign, gain = np.linalg.slogdet(eye + LT @ (Pinv @ L))
+            loss = np.linalg.slogdet(eye + L[s].T @ Pinv @ L[s])[1]
+            change = np.where(free & (sign > 0), gain, -np.inf) - loss
+            c = int(np.argmax(change))
+            if change[c] > best_change:
+                best_change, best_j, best_c = float(change[c]), j, c
+        if best_j < 0:
+            break
+        s = picked[best_j]
+        F = F - L[s] @ L[s].T + L[best_c] @ L[best_c].T
+        picked[best_j] = best_c
+        free[best_c] = False
+        free[s] = True if allowed is None else bool(np.asarray(allowed)[s])
     return picked
 
 

@@ -10,6 +10,7 @@ import pytest
 from planner.candidates import camera_target_from_flange, generate_candidates
 from planner.selection import (
     SIGMA_KEYS,
+    exchange_d_optimal,
     greedy_d_optimal,
     information_factors,
     log_det,
@@ -141,6 +142,50 @@ def test_greedy_is_near_the_best_subset_on_a_small_problem():
     best = max(value(s) for s in itertools.combinations(range(9), 3))
     greedy = value(greedy_d_optimal(L, 3, prior))
     assert greedy >= best - 0.1 * abs(best - log_det(prior))
+
+
+def _axis_factor(axes: list[int], weight: float) -> np.ndarray:
+    L = np.zeros((12, 6))
+    for j, a in enumerate(axes):
+        L[a, j] = np.sqrt(weight)
+    return L
+
+
+def test_exchange_finds_the_complementary_pair_that_greedy_misses():
+    broad = _axis_factor([0, 1, 2, 6, 7, 8], 100.0)
+    first_half = _axis_factor([0, 1, 2, 3, 4, 5], 50.0)
+    second_half = _axis_factor([6, 7, 8, 9, 10, 11], 50.0)
+    L = np.stack([broad, first_half, second_half])
+    greedy = greedy_d_optimal(L, 2, np.eye(12))
+    assert greedy[0] == 0
+    assert sorted(exchange_d_optimal(L, greedy, np.eye(12))) == [1, 2]
+
+
+def test_exchange_never_lowers_the_log_det_and_leaves_no_improving_swap():
+    rng = np.random.default_rng(4)
+    L = _random_factors(rng, 25)
+    prior = prior_information(0.1, 0.05, 0.1, 0.05)
+
+    def value(subset):
+        return log_det(prior + sum(L[k] @ L[k].T for k in subset))
+
+    start = [0, 1, 2, 3, 4]
+    out = exchange_d_optimal(L, start, prior)
+    assert len(set(out)) == 5 and value(out) >= value(start)
+    for j in range(5):
+        for c in set(range(25)) - set(out):
+            swapped = out[:j] + [c] + out[j + 1:]
+            assert value(swapped) <= value(out) + 1e-6 * abs(value(out))
+
+
+def test_exchange_swaps_in_only_allowed_stations():
+    rng = np.random.default_rng(5)
+    L = _random_factors(rng, 30)
+    allowed = np.zeros(30, dtype=bool)
+    allowed[20:] = True
+    out = exchange_d_optimal(L, [0, 1, 2, 3], np.eye(12), allowed=allowed)
+    assert out != [0, 1, 2, 3] and len(set(out)) == 4
+    assert all(k in (0, 1, 2, 3) or k >= 20 for k in out)
 
 
 def test_sigma_is_the_rms_over_axes_of_the_covariance_diagonal_in_deg_and_mm():
