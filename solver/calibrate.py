@@ -26,7 +26,14 @@
    estimated robot noise (down to robot poses taken as exact) predicts
    held-out views clearly better — the sign of a systematic robot error —
    the solve is repeated with it, and its uncertainty is the sandwich
-   covariance under the estimated noise (:func:`select_robot_prior`).
+   covariance under the estimated noise (:func:`select_robot_prior`). With
+   k-fold selection (more than :data:`LOO_BELOW` samples) the weaker prior
+   must also move ``X``, ``Y`` further than random robot error at the
+   estimated scales explains (:func:`prior_change_statistic`); otherwise
+   the held-out gain is taken for chance and the estimated noise kept. On
+   the planning benchmark's 15 planned stations, whose robot error is
+   random, two of 30 trials had picked a weaker prior this way and ended
+   0.10-0.18 deg off instead of 0.007 deg.
 7. Intrinsics choice (``refine_intrinsics="auto"``): the intrinsics are
    refined jointly only when the corners fit clearly better with them free
    (likelihood-ratio test) and held-out views are predicted better
@@ -74,7 +81,7 @@ from solver.refine import (
     sandwich_covariance,
 )
 from solver.targets import target_points
-from solver.transforms import Array, is_rigid_transform
+from solver.transforms import Array, invert_transform, is_rigid_transform, se3_log
 from solver.uncertainty import uncertainty_from_covariance, with_robot_accuracy
 
 LOO_BELOW = 12
@@ -286,6 +293,8 @@ def _noise_dict(fit: RefineResult, estimated: NoiseModel, selection: PriorSelect
     }
     if selection is not None:
         out["robot_prior_factor"] = float(selection.factor)
+        if selection.specification_p is not None:
+            out["robot_prior_specification_p"] = selection.specification_p
         for lam, rms in selection.cv_rms_px.items():
             out[f"cv_rms_px_prior_{lam:g}"] = float(rms)
     if intrinsics_choice is not None:
@@ -336,10 +345,13 @@ class PriorSelection:
     factor : chosen multiplier of the estimated robot noise scales (0: robot
         poses taken as exact).
     cv_rms_px : ``{factor: held-out reprojection RMS [px]}`` of every candidate.
+    specification_p : p-value of :func:`prior_change_statistic` for the
+        factor the held-out views chose (None: not tested).
     """
 
     factor: float
     cv_rms_px: dict[float, float]
+    specification_p: float | None = None
 
 
 LOG_Z_SHARE = 0.5
@@ -603,6 +615,46 @@ def _refit_with_prior(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Intr
     return fit
 
 
+PRIOR_TEST_LEVEL = 1e-3
+"""False-alarm rate of the test that the estimated robot noise is the wrong
+model (:func:`prior_change_statistic`), asked of a weaker prior chosen by k-fold.
+
+Not asked with leave-one-out (12 samples or fewer): there the test cannot
+tell a systematic robot error from chance. On the ViSP folds of 6 views,
+where held-out views favour the weaker prior, its p-value was 0.04-0.37;
+on 6 and 10 planned synthetic stations with random robot error, 0.0002-0.7.
+The real KUKA folds (21 views) give about 1e-13."""
+
+
+def prior_change_statistic(estimated_fit: RefineResult, weaker_fit: RefineResult
+                           ) -> tuple[float, int]:
+    """Hausman statistic of the move of ``X``, ``Y`` from the fit under the
+    estimated robot noise to a fit with a weaker robot prior.
+
+    If the robot's pose error is random at the estimated scales, the first
+    fit is the efficient estimate and the second is consistent but noisier,
+    so their difference ``d`` (right twists of ``X`` and ``Y``) has covariance
+    ``V_weaker - V_estimated`` (both under the estimated noise; the weaker
+    fit's is the sandwich). ``H = dᵀ (V_weaker - V_estimated)⁺ d`` is then
+    chi-square with as many degrees of freedom as that difference has
+    positive eigenvalues; a large ``H`` says the estimated noise model is
+    wrong (a systematic robot error moves the estimate).
+
+    Returns
+    -------
+    (H, degrees of freedom).
+    """
+    d = np.concatenate([
+        se3_log(invert_transform(estimated_fit.X) @ weaker_fit.X),
+        se3_log(invert_transform(estimated_fit.Y) @ weaker_fit.Y),
+    ])
+    V = weaker_fit.covariance[:12, :12] - estimated_fit.covariance[:12, :12]
+    w, U = np.linalg.eigh(0.5 * (V + V.T))
+    keep = w > 1e-9 * max(float(w[-1]), 1e-300)
+    z = U[:, keep].T @ d
+    return float(np.sum(z**2 / w[keep])), int(np.count_nonzero(keep))
+
+
 def _select_and_refit(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Intrinsics,
                       fit: RefineResult, opts: SolveOptions
                       ) -> tuple[RefineResult, NoiseModel, PriorSelection | None]:
@@ -619,9 +671,16 @@ def _select_and_refit(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Intr
         min_z = default_prior_min_z(len(obs))
     selection = select_robot_prior(problem, obs, fit.intrinsics, fit.X, fit.Y, estimated, opts,
                                    min_z=min_z)
-    if selection.factor != 1.0:
-        fit = _refit_at(problem, obs, intrinsics, fit, estimated, selection.factor, opts)
-    return fit, estimated, selection
+    if selection.factor == 1.0:
+        return fit, estimated, selection
+    weaker = _refit_at(problem, obs, intrinsics, fit, estimated, selection.factor, opts)
+    if len(obs) <= LOO_BELOW:
+        return weaker, estimated, selection
+    statistic, dof = prior_change_statistic(fit, weaker)
+    p = float(chi2.sf(statistic, dof)) if dof > 0 else 1.0
+    if p > PRIOR_TEST_LEVEL:
+        return fit, estimated, replace(selection, factor=1.0, specification_p=p)
+    return weaker, estimated, replace(selection, specification_p=p)
 
 
 def _refit_at(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Intrinsics,

@@ -253,6 +253,48 @@ def test_prior_factor_ignores_a_fit_that_wins_on_large_errors_but_ruins_small_on
     assert choose_prior_factor(per_view) == 1.0
 
 
+def test_prior_change_statistic_weighs_the_move_by_the_covariance_difference():
+    from types import SimpleNamespace
+
+    from solver.calibrate import prior_change_statistic
+
+    estimated = SimpleNamespace(X=np.eye(4), Y=np.eye(4), covariance=np.diag(np.full(12, 1e-6)))
+    cov = np.diag(np.r_[np.full(6, 2e-6), np.full(6, 5e-6)])
+    weaker = SimpleNamespace(X=se3_exp([0.002, 0, 0, 0, 0, 0]), Y=se3_exp([0, 0, 0, 0, 0, 0.004]),
+                             covariance=cov)
+    statistic, dof = prior_change_statistic(estimated, weaker)
+    assert dof == 12
+    assert statistic == pytest.approx(0.002**2 / 1e-6 + 0.004**2 / 4e-6)
+
+
+def _noisy_robot_scene(setup, seed, systematic_fraction):
+    return realistic_scene(setup, 16, np.random.default_rng(seed),
+                           systematic_fraction=systematic_fraction,
+                           robot_rot_noise_rad=np.radians(0.05), robot_trans_noise_m=0.5e-3)
+
+
+def test_k_fold_choice_of_a_weaker_prior_is_undone_when_the_estimate_moves_by_chance():
+    from solver.calibrate import PRIOR_TEST_LEVEL
+
+    problem = _noisy_robot_scene("eye_in_hand", 21, 0.0).problem
+    res = calibrate(problem, SolveOptions(refine_intrinsics=False))
+    estimated = calibrate(problem, SolveOptions(refine_intrinsics=False, robot_prior="estimated"))
+    assert res.noise["cv_rms_px_prior_1"] > min(
+        v for k, v in res.noise.items() if k.startswith("cv_rms_px_prior_"))
+    assert res.noise["robot_prior_factor"] == 1.0
+    assert res.noise["robot_prior_specification_p"] > PRIOR_TEST_LEVEL
+    np.testing.assert_allclose(res.X, estimated.X)
+
+
+def test_k_fold_choice_of_a_weaker_prior_stands_when_the_estimate_moves_beyond_chance():
+    from solver.calibrate import PRIOR_TEST_LEVEL
+
+    res = calibrate(_noisy_robot_scene("eye_in_hand", 20, 1.0).problem,
+                    SolveOptions(refine_intrinsics=False))
+    assert res.noise["robot_prior_factor"] < 1.0
+    assert res.noise["robot_prior_specification_p"] < PRIOR_TEST_LEVEL
+
+
 def test_worst_outlier_ignores_ordinary_spread_and_flags_a_gross_value():
     ordinary = np.array([0.30, 0.34, 0.28, 0.41, 0.36, 0.31, 0.29, 0.38])
     assert worst_outlier(ordinary) is None
