@@ -660,7 +660,10 @@ def _select_and_refit(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Intr
                       ) -> tuple[RefineResult, NoiseModel, PriorSelection | None]:
     """With ``robot_prior="auto"``, choose the robot-prior scale for a fit whose
     noise was estimated and refit with it (skipped for data that fit to
-    numerical precision). Returns the fit, the estimated noise and the choice."""
+    numerical precision); with more than :data:`LOO_BELOW` samples the refit
+    is kept only when :func:`prior_change_statistic` rejects the estimated
+    noise at :data:`PRIOR_TEST_LEVEL`. Returns the fit, the estimated noise
+    and the choice."""
     estimated = fit.noise
     exact_data = estimated.sigma_px < 1e-3 and estimated.sigma_robot_trans_m < 1e-7
     if (exact_data or not (opts.refine and opts.model_robot_noise and opts.robot_prior == "auto"
