@@ -642,13 +642,15 @@ def prior_change_statistic(estimated_fit: RefineResult, weaker_fit: RefineResult
 
     Returns
     -------
-    (H, degrees of freedom).
+    (H, degrees of freedom); (0, 0) when a covariance is not finite (no test).
     """
     d = np.concatenate([
         se3_log(invert_transform(estimated_fit.X) @ weaker_fit.X),
         se3_log(invert_transform(estimated_fit.Y) @ weaker_fit.Y),
     ])
     V = weaker_fit.covariance[:12, :12] - estimated_fit.covariance[:12, :12]
+    if not (np.all(np.isfinite(V)) and np.all(np.isfinite(d))):
+        return 0.0, 0
     w, U = np.linalg.eigh(0.5 * (V + V.T))
     keep = w > 1e-9 * max(float(w[-1]), 1e-300)
     z = U[:, keep].T @ d

@@ -267,6 +267,17 @@ def test_prior_change_statistic_weighs_the_move_by_the_covariance_difference():
     assert statistic == pytest.approx(0.002**2 / 1e-6 + 0.004**2 / 4e-6)
 
 
+def test_prior_change_statistic_has_no_degrees_of_freedom_without_a_finite_covariance():
+    from types import SimpleNamespace
+
+    from solver.calibrate import prior_change_statistic
+
+    estimated = SimpleNamespace(X=np.eye(4), Y=np.eye(4), covariance=np.diag(np.full(12, 1e-6)))
+    weaker = SimpleNamespace(X=se3_exp([0.002, 0, 0, 0, 0, 0]), Y=np.eye(4),
+                             covariance=np.full((12, 12), np.inf))
+    assert prior_change_statistic(estimated, weaker) == (0.0, 0)
+
+
 def _noisy_robot_scene(setup, seed, systematic_fraction):
     return realistic_scene(setup, 16, np.random.default_rng(seed),
                            systematic_fraction=systematic_fraction,
