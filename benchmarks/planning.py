@@ -24,6 +24,11 @@ Each set gets
   sqrt(3) and RMS-averaged over the trials so that it compares with the
   per-axis 1-sigma.
 
+Then, per cell and N, the issue's test in one line: the actual error of the
+planned N over that of random 2N, with a 90 % paired bootstrap interval over
+the trials (the trials differ in their noise draws, and 30 of them leave
+the RMS uncertain by about 15 %).
+
 Last, the time to plan 15 from 2,000 candidates (whole ``plan_poses`` and the
 selection alone: greedy D-optimal and exchange).
 
@@ -207,16 +212,18 @@ def compare(cell: Cell, trials: int, mode: str | None, jobs: int = 1,
     else:
         results = [run_trial(w) for w in work]
     rows: dict[tuple[int, str], dict] = {}
-    for result in results:
+    for trial, result in enumerate(results):
         for n, method, size, pred, err in result:
             row = rows.setdefault((n, method), {"method": method, "n": size, "base": n,
-                                                "pred": [], "err": [], "failed": 0})
+                                                "pred": [], "err": [], "failed": 0,
+                                                "by_trial": {}})
             row["pred"].append(pred)
             if mode is not None:
                 if err is None:
                     row["failed"] += 1
                 else:
                     row["err"].append(err)
+                    row["by_trial"][trial] = np.asarray(err, dtype=float) / ROOT3
     out = []
     for row in rows.values():
         pred = {k: statistics.median(p[k] for p in row["pred"]) for k in row["pred"][0]}
@@ -227,8 +234,26 @@ def compare(cell: Cell, trials: int, mode: str | None, jobs: int = 1,
             "pred": (pred["rotation_deg_1sigma"], pred["translation_mm_1sigma"],
                      pred["target_rotation_deg_1sigma"], pred["target_translation_mm_1sigma"]),
             "err": tuple(_rms(list(err[:, i] / ROOT3)) for i in range(4)),
+            "by_trial": row["by_trial"],
         })
     return sorted(out, key=lambda r: (r["base"], METHOD_ORDER[r["method"]]))
+
+
+def error_ratio(planned: dict[int, np.ndarray], baseline: dict[int, np.ndarray],
+                resamples: int = 2000, seed: int = 0) -> list[tuple[float, float, float]]:
+    """RMS error of ``planned`` over that of ``baseline`` on the trials both
+    solved, per column (X deg, X mm, Y deg, Y mm), with a 90 % paired bootstrap
+    interval over the trials: ``[(ratio, low, high), ...]``."""
+    trials = sorted(set(planned) & set(baseline))
+    if not trials:
+        return [(float("nan"),) * 3] * 4
+    a = np.array([planned[t] for t in trials]) ** 2
+    b = np.array([baseline[t] for t in trials]) ** 2
+    idx = np.random.default_rng(seed).integers(0, len(trials), (resamples, len(trials)))
+    boot = np.sqrt(a[idx].mean(axis=1) / b[idx].mean(axis=1))
+    ratio = np.sqrt(a.mean(axis=0) / b.mean(axis=0))
+    low, high = np.percentile(boot, [5, 95], axis=0)
+    return [(float(r), float(lo), float(hi)) for r, lo, hi in zip(ratio, low, high, strict=True)]
 
 
 def timing(cell: Cell, repeats: int = 5) -> tuple[float, float, int]:
@@ -262,13 +287,29 @@ def print_table(title: str, cells: list[Cell], trials: int, mode: str | None,
           "trials, per axis = |error| / sqrt 3); X = camera mount, Y = target mount")
     print(head)
     print("-" * len(head))
+    ratios = []
     for cell in cells:
-        for row in compare(cell, trials, mode, jobs, robot_prior):
+        rows = compare(cell, trials, mode, jobs, robot_prior)
+        for row in rows:
             p, e = row["pred"], row["err"]
             label = f"{row['method']} ({row['n']})"
             print(f"{cell.name:<12} {label:<15} {p[0]:>10.4f} {p[1]:>9.3f} {e[0]:>9.4f} "
                   f"{e[1]:>8.3f} {p[2]:>10.4f} {p[3]:>9.3f} {e[2]:>9.4f} {e[3]:>8.3f} "
                   f"{row['failed']:>4}")
+        print()
+        by = {(r["base"], r["method"]): r["by_trial"] for r in rows}
+        for n in SIZES:
+            if mode is not None and (n, "random 2N") in by:
+                ratios.append((cell.name, n, error_ratio(by[(n, "planned")],
+                                                         by[(n, "random 2N")])))
+    if ratios:
+        print("actual error of planned N / random 2N (RMS over the trials both solved; "
+              "< 1: planned is better) [90 % paired bootstrap interval over trials]")
+        print(f"{'setup':<12} {'N':>3} " + "".join(
+            f"{c:>22}" for c in ("X deg", "X mm", "Y deg", "Y mm")))
+        for name, n, cols in ratios:
+            print(f"{name:<12} {n:>3} " + "".join(
+                f"{f'{r:.2f} [{lo:.2f}, {hi:.2f}]':>22}" for r, lo, hi in cols))
         print()
 
 
