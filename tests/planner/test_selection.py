@@ -103,6 +103,10 @@ def _random_factors(rng: np.random.Generator, n: int) -> np.ndarray:
     return rng.normal(size=(n, 12, 6)) * rng.uniform(0.1, 3.0, (n, 1, 1))
 
 
+def _set_log_det(L: np.ndarray, prior: np.ndarray, subset) -> float:
+    return log_det(prior + sum(L[k] @ L[k].T for k in subset))
+
+
 def test_greedy_first_pick_is_the_single_station_of_largest_log_det():
     rng = np.random.default_rng(0)
     L = _random_factors(rng, 40)
@@ -135,12 +139,8 @@ def test_greedy_is_near_the_best_subset_on_a_small_problem():
     rng = np.random.default_rng(3)
     L = _random_factors(rng, 9)
     prior = prior_information(0.1, 0.05, 0.1, 0.05)
-
-    def value(subset):
-        return log_det(prior + sum(L[k] @ L[k].T for k in subset))
-
-    best = max(value(s) for s in itertools.combinations(range(9), 3))
-    greedy = value(greedy_d_optimal(L, 3, prior))
+    best = max(_set_log_det(L, prior, s) for s in itertools.combinations(range(9), 3))
+    greedy = _set_log_det(L, prior, greedy_d_optimal(L, 3, prior))
     assert greedy >= best - 0.1 * abs(best - log_det(prior))
 
 
@@ -167,7 +167,7 @@ def test_exchange_never_lowers_the_log_det_and_leaves_no_improving_swap():
     prior = prior_information(0.1, 0.05, 0.1, 0.05)
 
     def value(subset):
-        return log_det(prior + sum(L[k] @ L[k].T for k in subset))
+        return _set_log_det(L, prior, subset)
 
     start = [0, 1, 2, 3, 4]
     out = exchange_d_optimal(L, start, prior)
