@@ -61,8 +61,7 @@ sys.path.insert(0, str(ROOT))
 from planner.candidates import camera_target_from_flange, generate_candidates  # noqa: E402
 from planner.plan import PlanRequest, plan_poses, predicted_sigma  # noqa: E402
 from planner.selection import (  # noqa: E402
-    exchange_d_optimal,
-    greedy_d_optimal,
+    d_optimal,
     information_factors,
     prior_information,
     station_information,
@@ -273,7 +272,7 @@ def timing(cell: Cell, repeats: int = 5) -> tuple[float, float, int]:
     select = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        exchange_d_optimal(L, greedy_d_optimal(L, 15, prior), prior)
+        d_optimal(L, 15, prior)
         select.append(time.perf_counter() - t0)
     return statistics.median(whole), statistics.median(select), len(cands)
 

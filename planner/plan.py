@@ -32,8 +32,7 @@ from planner.safety import Envelope, check_configuration, check_path
 from planner.selection import (
     SIGMA_KEYS,
     StationJacobians,
-    exchange_d_optimal,
-    greedy_d_optimal,
+    d_optimal,
     information_factors,
     invert_batch,
     prior_information,
@@ -285,12 +284,7 @@ def _order_safely(
         worst = max(counts, key=counts.get)
         excluded[worst] = True
         kept = [s for s in selected if s != worst]
-        replacement = exchange_d_optimal(
-            factors,
-            greedy_d_optimal(factors, len(selected), prior, chosen=kept, allowed=~excluded),
-            prior,
-            allowed=~excluded,
-        )
+        replacement = d_optimal(factors, len(selected), prior, chosen=kept, allowed=~excluded)
         if len(replacement) < len(selected):
             break
         notes.append(f"replaced candidate {worst}: no safe moveJ path to it")
@@ -353,8 +347,7 @@ def plan_poses(request: PlanRequest) -> Plan:
         np.radians(request.X_guess_rot_err_deg), request.X_guess_trans_err_m,
         np.radians(request.Y_guess_rot_err_deg), request.Y_guess_trans_err_m,
     )
-    selected = exchange_d_optimal(factors, greedy_d_optimal(factors, request.n_poses, prior),
-                                  prior)
+    selected = d_optimal(factors, request.n_poses, prior)
     order, q_run, notes = _order_safely(request, cands, selected, factors, prior)
     path = np.vstack([request.q_home, q_run, request.q_home])
     travel = sum(

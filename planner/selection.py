@@ -257,7 +257,8 @@ def exchange_d_optimal(
     picked = list(picked)
     if not picked:
         return picked
-    free = np.ones(K, dtype=bool) if allowed is None else np.asarray(allowed, dtype=bool).copy()
+    may = np.ones(K, dtype=bool) if allowed is None else np.asarray(allowed, dtype=bool)
+    free = may.copy()
     free[picked] = False
     F = np.asarray(prior, dtype=float) + sum((L[k] @ L[k].T for k in picked), np.zeros((12, 12)))
     eye = np.eye(r)
@@ -282,8 +283,22 @@ def exchange_d_optimal(
         F = F - L[s] @ L[s].T + L[best_c] @ L[best_c].T
         picked[best_j] = best_c
         free[best_c] = False
-        free[s] = True if allowed is None else bool(np.asarray(allowed)[s])
+        free[s] = may[s]
     return picked
+
+
+def d_optimal(
+    factors: Array,
+    n: int,
+    prior: Array,
+    chosen: list[int] | None = None,
+    allowed: np.ndarray | None = None,
+) -> list[int]:
+    """``n`` stations by :func:`greedy_d_optimal` improved by
+    :func:`exchange_d_optimal` (same parameters as the greedy pick; the
+    exchange may also swap out ``chosen`` stations)."""
+    picked = greedy_d_optimal(factors, n, prior, chosen=chosen, allowed=allowed)
+    return exchange_d_optimal(factors, picked, prior, allowed=allowed)
 
 
 def sigma_from_information(F: Array) -> dict[str, float]:

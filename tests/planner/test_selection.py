@@ -10,6 +10,7 @@ import pytest
 from planner.candidates import camera_target_from_flange, generate_candidates
 from planner.selection import (
     SIGMA_KEYS,
+    d_optimal,
     exchange_d_optimal,
     greedy_d_optimal,
     information_factors,
@@ -159,6 +160,7 @@ def test_exchange_finds_the_complementary_pair_that_greedy_misses():
     greedy = greedy_d_optimal(L, 2, np.eye(12))
     assert greedy[0] == 0
     assert sorted(exchange_d_optimal(L, greedy, np.eye(12))) == [1, 2]
+    assert sorted(d_optimal(L, 2, np.eye(12))) == [1, 2]
 
 
 def test_exchange_never_lowers_the_log_det_and_leaves_no_improving_swap():
