@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from itertools import combinations
 
 import numpy as np
 
@@ -44,11 +45,80 @@ def fold_assignment(n: int, k: int, seed: int = 0) -> np.ndarray:
     return folds
 
 
+def fold_partitions(n: int, k: int, limit: int = 1000) -> list[np.ndarray] | None:
+    """Every split of ``n`` samples into ``k`` folds of the sizes
+    :func:`fold_assignment` deals (``n // k`` or one more), as fold-number
+    arrays; None when there are more than ``limit``.
+
+    The folds are unlabelled: each split appears once (8 samples into 4 folds
+    of two: 105 splits).
+    """
+    if not 1 <= k <= n:
+        raise ValueError(f"k must be in 1..{n} for {n} samples, got {k}")
+    sizes = sorted(np.bincount(np.arange(n) % k).tolist())
+    out: list[np.ndarray] = []
+
+    def place(rest: tuple[int, ...], sizes: list[int], folds: np.ndarray, f: int) -> bool:
+        if not rest:
+            out.append(folds.copy())
+            return len(out) <= limit
+        first, others = rest[0], rest[1:]
+        for size in sorted(set(sizes)):
+            left = list(sizes)
+            left.remove(size)
+            for mates in combinations(others, size - 1):
+                block = (first, *mates)
+                folds[list(block)] = f
+                if not place(tuple(i for i in others if i not in mates), left, folds, f + 1):
+                    return False
+        return True
+
+    complete = place(tuple(range(n)), sizes, np.zeros(n, dtype=int), 0)
+    return out if complete else None
+
+
+def _held_out_errors(problem: HandEyeProblem, motions: list[Array], out: FitResult,
+                     test: list[int]) -> dict[int, tuple[float, int]]:
+    """``{position in problem.samples: (square sum [px^2], corners)}`` of the
+    held-out views ``test`` that have a detection, predicted by a fit's result."""
+    X, Y = out[0], out[1]
+    intr = out[2] if len(out) > 2 else problem.intrinsics
+    errors = {}
+    for i in test:
+        s = problem.samples[i]
+        if s.detection is None:
+            continue
+        e = reprojection_errors(s.detection, predicted_camera_target(X, Y, motions[i]), intr)
+        errors[i] = (float(np.sum(e**2)), len(s.detection))
+    return errors
+
+
+def _fold_errors(problem: HandEyeProblem, fit: Callable[[HandEyeProblem], FitResult],
+                 motions: list[Array], folds: np.ndarray, f: int,
+                 cache: dict[frozenset[int], dict[int, tuple[float, int]]] | None = None,
+                 ) -> dict[int, tuple[float, int]]:
+    train = frozenset(i for i, g in enumerate(folds) if g != f)
+    if cache is not None and train in cache:
+        return cache[train]
+    out = fit(replace(problem, samples=[problem.samples[i] for i in sorted(train)]))
+    errors = _held_out_errors(problem, motions, out, [i for i, g in enumerate(folds) if g == f])
+    if cache is not None:
+        cache[train] = errors
+    return errors
+
+
+def _rms(errors: list[tuple[float, int]]) -> float:
+    total = sum(c for _, c in errors)
+    return float(np.sqrt(sum(sq for sq, _ in errors) / total)) if total else float("nan")
+
+
 def holdout_reprojection(
     problem: HandEyeProblem,
     fit: Callable[[HandEyeProblem], FitResult],
     k: int = 4,
     seed: int = 0,
+    folds: np.ndarray | None = None,
+    cache: dict | None = None,
 ) -> CrossValResult:
     """k-fold held-out reprojection RMS of a fitting method.
 
@@ -60,31 +130,58 @@ def holdout_reprojection(
         (the intrinsics to predict with, e.g. when the fit refines them).
     k : number of folds (at least 2, at most the number of samples).
     seed : fold shuffle.
+    folds : fold number of each sample (overrides ``k`` and ``seed``).
+    cache : a dict kept between calls with the same ``problem`` and ``fit``:
+        a training set already fitted is not fitted again.
     """
     n = len(problem.samples)
-    if not 2 <= k <= n:
-        raise ValueError(f"k must be in 2..{n} for {n} samples, got {k}")
-    folds = fold_assignment(n, k, seed)
+    if folds is None:
+        if not 2 <= k <= n:
+            raise ValueError(f"k must be in 2..{n} for {n} samples, got {k}")
+        folds = fold_assignment(n, k, seed)
+    folds = np.asarray(folds, dtype=int)
     motions = problem.motions()
     fold_rms: list[float] = []
     per_view: dict[int, float] = {}
-    total_sq, total_n = 0.0, 0
-    for f in range(k):
-        train = [s for s, g in zip(problem.samples, folds, strict=True) if g != f]
-        test = [i for i, g in enumerate(folds) if g == f]
-        out = fit(replace(problem, samples=train))
-        X, Y = out[0], out[1]
-        intr = out[2] if len(out) > 2 else problem.intrinsics
-        sq, cnt = 0.0, 0
-        for i in test:
-            s = problem.samples[i]
-            if s.detection is None:
-                continue
-            e = reprojection_errors(s.detection, predicted_camera_target(X, Y, motions[i]), intr)
-            e2 = float(np.sum(e**2))
-            per_view[s.index] = float(np.sqrt(e2 / len(s.detection)))
-            sq, cnt = sq + e2, cnt + len(s.detection)
-        fold_rms.append(float(np.sqrt(sq / cnt)) if cnt else float("nan"))
-        total_sq, total_n = total_sq + sq, total_n + cnt
-    rms = float(np.sqrt(total_sq / total_n)) if total_n else float("nan")
-    return CrossValResult(rms_px=rms, per_fold_rms_px=fold_rms, per_view_rms_px=per_view)
+    every: list[tuple[float, int]] = []
+    for f in range(int(folds.max()) + 1):
+        errors = _fold_errors(problem, fit, motions, folds, f, cache)
+        for i, (sq, cnt) in errors.items():
+            per_view[problem.samples[i].index] = float(np.sqrt(sq / cnt))
+        fold_rms.append(_rms(list(errors.values())))
+        every.extend(errors.values())
+    return CrossValResult(rms_px=_rms(every), per_fold_rms_px=fold_rms, per_view_rms_px=per_view)
+
+
+@dataclass
+class SplitsResult:
+    """Held-out reprojection RMS [px] over several fold splits.
+
+    Attributes
+    ----------
+    mean_rms_px : mean over the splits of each split's held-out RMS.
+    sd_rms_px : its standard deviation over the splits.
+    per_split_rms_px : held-out RMS of every split, in the given order.
+    n_fits : distinct training sets fitted.
+    """
+
+    mean_rms_px: float
+    sd_rms_px: float
+    per_split_rms_px: list[float]
+    n_fits: int
+
+
+def holdout_over_splits(
+    problem: HandEyeProblem,
+    fit: Callable[[HandEyeProblem], FitResult],
+    splits: list[np.ndarray],
+) -> SplitsResult:
+    """:func:`holdout_reprojection` over each of ``splits`` (fold-number
+    arrays, e.g. every split from :func:`fold_partitions`), fitting each
+    distinct training set once. On few views the held-out RMS of one split is
+    a noisy judge; the mean over every split is its exact expectation over
+    the fold shuffle."""
+    cache: dict = {}
+    rms = [holdout_reprojection(problem, fit, folds=f, cache=cache).rms_px for f in splits]
+    return SplitsResult(mean_rms_px=float(np.mean(rms)), sd_rms_px=float(np.std(rms)),
+                        per_split_rms_px=rms, n_fits=len(cache))
