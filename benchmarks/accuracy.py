@@ -18,7 +18,10 @@ Run from the project root::
 3. Real datasets in ``../shared/datasets``: 4-fold held-out reprojection RMS
    [px] (views predicted from their reported robot pose) for ours (default,
    and with the intrinsics kept or always refined) and every OpenCV method on
-   the same folds.
+   the same folds: per fold shuffle and, for a set of few views, the mean over
+   every way to split it into 4 folds (105 for 8 views), which is the
+   exact expectation over the shuffle; on 8 views ten shuffles leave that
+   mean uncertain by a few tenths of a pixel, as much as the methods differ.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ import numpy as np
 import yaml
 
 from solver.calibrate import SolveOptions, calibrate, prepare_samples
-from solver.crossval import holdout_reprojection
+from solver.crossval import fold_partitions, holdout_over_splits, holdout_reprojection
 from solver.linear import solve_linear
 from solver.opencv_methods import ALL_METHODS, opencv_solve
 from solver.problem import HandEyeProblem, Intrinsics, Sample, TargetSpec
@@ -254,8 +257,14 @@ REAL_OURS: dict[str, SolveOptions] = {
 }
 
 
+SPLIT_LIMIT = 200
+"""A real set with at most this many 4-fold splits is also scored on all of them."""
+
+
 def real_table(seeds: list[int]) -> None:
-    """4-fold held-out reprojection RMS on each real dataset."""
+    """4-fold held-out reprojection RMS on each real dataset: per fold
+    shuffle and, for a set with few views, the mean over every split (the
+    exact expectation over the shuffle, with its spread)."""
     if not DATASETS.is_dir():
         print(f"\nno real datasets at {DATASETS}")
         return
@@ -266,9 +275,13 @@ def real_table(seeds: list[int]) -> None:
         return
     for folder in sorted(p for p in DATASETS.iterdir() if (p / "dataset.yaml").exists()):
         problem, total = load_dataset_problem(folder)
+        splits = fold_partitions(len(problem.samples), 4, limit=SPLIT_LIMIT)
+        every = f"all {len(splits)} splits" if splits else None
         print(f"\n{folder.name} ({problem.setup}): {len(problem.samples)} of {total} views "
-              f"with the target; 4-fold held-out reprojection RMS [px], fold seeds {seeds}")
-        print(_fmt_row("method", ["mean", *[f"seed {s}" for s in seeds]]))
+              f"with the target; 4-fold held-out reprojection RMS [px], fold seeds {seeds}"
+              + (f"; {every}: mean and sd over the splits" if every else ""))
+        extra = [every, "sd"] if every else []
+        print(_fmt_row("method", ["mean", *[f"seed {s}" for s in seeds], *extra]))
         fits = {name: ours_fit(o) for name, o in REAL_OURS.items()}
         fits.update({f"opencv {m}": opencv_fit(m) for m in ALL_METHODS})
         for name, fit in fits.items():
@@ -279,7 +292,15 @@ def real_table(seeds: list[int]) -> None:
                 except Exception as exc:  # noqa: BLE001 - a failing method is reported
                     print(f"  {name}: {exc}")
                     vals.append(float("nan"))
-            print(_fmt_row(name, [f"{np.mean(vals):.3f}", *[f"{v:.3f}" for v in vals]]))
+            cells = [f"{np.mean(vals):.3f}", *[f"{v:.3f}" for v in vals]]
+            if splits:
+                try:
+                    r = holdout_over_splits(problem, fit, splits)
+                    cells += [f"{r.mean_rms_px:.3f}", f"{r.sd_rms_px:.3f}"]
+                except Exception as exc:  # noqa: BLE001 - a failing method is reported
+                    print(f"  {name}: {exc}")
+                    cells += ["nan", "nan"]
+            print(_fmt_row(name, cells))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,10 +5,11 @@ error, views predicted from their reported robot pose).
 Ours is the default solve (robot prior and intrinsics refinement chosen from
 the data). The ViSP sets have 8 views each, so one fold shuffle is a noisy
 judge (per-shuffle differences of +-2 px between methods): they are compared
-on the mean over ten fold shuffles, as ``benchmarks/accuracy.py`` reports it;
-the KUKA set (28 views, a wide margin) on three.
+on the mean over all 105 ways to split 8 views into 4 folds, the exact
+expectation over the fold shuffle, as ``benchmarks/accuracy.py`` reports it;
+the KUKA set (28 views, a wide margin) on three shuffles.
 
-ViSP eye-to-hand is a known miss: 1.5 % above HORAUD on the ten-shuffle mean
+ViSP eye-in-hand is a known miss: 2.1 % above DANIILIDIS over all splits
 (issue 2). Its test is a strict expected failure, so that it reports when the
 solver starts to meet the target there.
 """
@@ -22,15 +23,12 @@ from pathlib import Path
 import pytest
 
 DATASETS = Path(__file__).resolve().parents[2].parent / "shared" / "datasets"
-SEEDS = {
-    "visp-franka-eye-in-hand": range(10),
-    "visp-franka-eye-to-hand": range(10),
-    "rwhe-kuka2-eye-in-hand": range(3),
-}
+SHUFFLES = 3
+"""Fold shuffles for a set with too many splits to try them all."""
 NAMES = [
-    "visp-franka-eye-in-hand",
-    pytest.param("visp-franka-eye-to-hand", marks=pytest.mark.xfail(
-        strict=True, reason="known miss: 1.5 % above HORAUD on the ten-shuffle mean (issue 2)")),
+    pytest.param("visp-franka-eye-in-hand", marks=pytest.mark.xfail(
+        strict=True, reason="known miss: 2.1 % above DANIILIDIS over all splits (issue 2)")),
+    "visp-franka-eye-to-hand",
     "rwhe-kuka2-eye-in-hand",
 ]
 
@@ -52,16 +50,17 @@ def _problem(name: str):
 def test_ours_predicts_held_out_views_at_least_as_well_as_every_opencv_method(name):
     from benchmarks.accuracy import opencv_fit, ours_fit
     from solver.calibrate import SolveOptions
-    from solver.crossval import holdout_reprojection
+    from solver.crossval import fold_assignment, fold_partitions, holdout_over_splits
     from solver.opencv_methods import ALL_METHODS
 
     if not (DATASETS / name / "dataset.yaml").exists():
         pytest.skip(f"dataset {name} not found in {DATASETS}")
     problem = _problem(name)
+    n = len(problem.samples)
+    splits = fold_partitions(n, 4, limit=200) or [fold_assignment(n, 4, s) for s in range(SHUFFLES)]
 
     def mean_rms(fit) -> float:
-        rms = [holdout_reprojection(problem, fit, k=4, seed=s).rms_px for s in SEEDS[name]]
-        return sum(rms) / len(rms)
+        return holdout_over_splits(problem, fit, splits).mean_rms_px
 
     ours = mean_rms(ours_fit(SolveOptions()))
     theirs = {m: mean_rms(opencv_fit(m)) for m in ALL_METHODS}
