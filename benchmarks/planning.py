@@ -27,7 +27,16 @@ Each set gets
 Then, per cell and N, the issue's test in one line: the actual error of the
 planned N over that of random 2N, with a 90 % paired bootstrap interval over
 the trials (the trials differ in their noise draws, and 30 of them leave
-the RMS uncertain by about 15 %).
+the RMS uncertain by about 15 %); and the same ratio of the predicted
+1-sigma, what the planner's information model says is attainable. Where the
+robot's pose error outweighs the corner noise (``--pixel-noise-px 0.005``,
+as on the rendered images) that prediction is itself about 1: each station
+then adds nearly the same information wherever it is.
+
+``--robot-error as-built`` replaces the independent robot noise by the
+simulated cell's arm (perturbed DH parameters and joint offsets plus encoder
+noise): a smooth, pose-dependent error that biases every station set alike,
+so the translation errors approach a common floor.
 
 Last, the time to plan 15 from 2,000 candidates (whole ``plan_poses`` and the
 selection alone: greedy D-optimal and exchange).
@@ -35,7 +44,7 @@ selection alone: greedy D-optimal and exchange).
 Run by hand::
 
     .venv/bin/python benchmarks/planning.py [--trials 4] [--synthetic-trials 30] [--no-solve]
-        [--jobs 2] [--robot-prior estimated]
+        [--jobs 2] [--robot-prior estimated] [--robot-error as-built] [--pixel-noise-px 0.005]
 
 The synthetic-corner table checks the planner's information model (same noise
 as modelled) with many trials; the rendered table is the real pipeline
@@ -58,7 +67,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from planner.candidates import camera_target_from_flange, generate_candidates  # noqa: E402
+from planner.candidates import (  # noqa: E402
+    CandidateSet,
+    camera_target_from_flange,
+    generate_candidates,
+)
+from planner.kinematics import fk  # noqa: E402
 from planner.plan import PlanRequest, plan_poses, predicted_sigma  # noqa: E402
 from planner.selection import (  # noqa: E402
     d_optimal,
@@ -68,6 +82,7 @@ from planner.selection import (  # noqa: E402
 )
 from service.cell import plan_request  # noqa: E402
 from service.config import load_config  # noqa: E402
+from service.sim.rtde_motion import ErrorModel  # noqa: E402
 from solver.calibrate import SolveOptions, calibrate  # noqa: E402
 from solver.detection import detect_target  # noqa: E402
 from solver.problem import CalibrationError, Detection, HandEyeProblem, Sample  # noqa: E402
@@ -104,21 +119,33 @@ def load_cell(path: str) -> Cell:
     )
 
 
+ROBOT_ERRORS = ("random", "as-built")
+
+
 class Shooter:
     """Observes and solves the station sets of one trial (observations cached).
 
     ``rendered``: the corners are detected in a rendered image; ``synthetic``:
     they are the true projections plus Gaussian noise of the request's
-    ``pixel_noise_px``. Either way the reported flange pose carries the
-    request's robot noise. A station's noise draws depend only on ``seed`` and
-    its pose, so the baselines see the same draws whatever the planner picks.
+    ``pixel_noise_px``. The reported flange pose departs from the true one by
+    ``robot_error``: ``random``, the request's robot noise (independent per
+    station, as the planner models it), or ``as-built``, the simulated cell's
+    arm (``service.sim.rtde_motion.ErrorModel.realistic``, drawn per trial:
+    perturbed DH parameters and joint offsets, a smooth pose-dependent error
+    of about 0.1-1 mm, plus encoder noise per station); the nominal FK of the
+    station's joints is reported. A station's noise draws depend only on
+    ``seed`` and its pose, so the baselines see the same draws whatever the
+    planner picks.
     """
 
-    def __init__(self, cell: Cell, seed: int, mode: str, robot_prior: str = "auto"):
+    def __init__(self, cell: Cell, seed: int, mode: str, robot_prior: str = "auto",
+                 robot_error: str = "random"):
         self.cell, self.seed, self.mode = cell, seed, mode
         self.options = SolveOptions(robot_prior=robot_prior)
         self.cache: dict[bytes, Sample] = {}
         self.ids, self.points = target_points(cell.request.target)
+        self.arm = (ErrorModel.realistic(cell.request.model, np.random.default_rng(seed))
+                    if robot_error == "as-built" else None)
 
     def _detection(self, C: np.ndarray, rng: np.random.Generator) -> Detection | None:
         r = self.cell.request
@@ -129,23 +156,28 @@ class Shooter:
         uv = uv + rng.normal(0.0, r.pixel_noise_px, uv.shape)
         return Detection(uv, self.points, self.ids)
 
-    def sample(self, T_base_flange: np.ndarray) -> Sample:
+    def sample(self, T_base_flange: np.ndarray, joints: np.ndarray) -> Sample:
         key = np.asarray(T_base_flange).tobytes()
         if key not in self.cache:
             c, r = self.cell, self.cell.request
             station = int.from_bytes(hashlib.blake2b(key, digest_size=8).digest(), "little")
             rng = np.random.default_rng([self.seed, station])
-            C = camera_target_from_flange(r.setup, c.X_true, c.Y_true, T_base_flange)
-            detection = self._detection(C, rng)
-            noise = np.concatenate([rng.normal(0, r.robot_rot_noise_rad, 3),
-                                    rng.normal(0, r.robot_trans_noise_m, 3)])
-            self.cache[key] = Sample(T_base_flange=T_base_flange @ se3_exp(noise),
-                                     detection=detection)
+            if self.arm is None:
+                noise = np.concatenate([rng.normal(0, r.robot_rot_noise_rad, 3),
+                                        rng.normal(0, r.robot_trans_noise_m, 3)])
+                T_true, T_reported = T_base_flange, T_base_flange @ se3_exp(noise)
+            else:
+                T_true = self.arm.true_flange(joints + self.arm.encoder_error(rng))
+                T_reported = fk(r.model, joints)
+            C = camera_target_from_flange(r.setup, c.X_true, c.Y_true, T_true)
+            self.cache[key] = Sample(T_base_flange=T_reported, detection=self._detection(C, rng))
         return self.cache[key]
 
-    def solve_errors(self, stations: list[np.ndarray]) -> tuple[float, ...] | None:
+    def solve_errors(self, stations: list[np.ndarray], joints: list[np.ndarray]
+                     ) -> tuple[float, ...] | None:
         r = self.cell.request
-        samples = [dataclasses.replace(self.sample(T), index=i) for i, T in enumerate(stations)]
+        samples = [dataclasses.replace(self.sample(T, q), index=i)
+                   for i, (T, q) in enumerate(zip(stations, joints, strict=True))]
         problem = HandEyeProblem(r.setup, samples, r.intrinsics, r.target)
         try:
             res = calibrate(problem, self.options)
@@ -159,41 +191,47 @@ def _rms(values: list[float]) -> float:
     return float(np.sqrt(np.mean(np.square(values)))) if values else float("nan")
 
 
-def visible_pool(request: PlanRequest, seed: int) -> np.ndarray:
-    """Flange poses ``(K, 4, 4)`` of random reachable, safe views with the whole
-    target in the image (the request's margin and distance band), at any tilt
-    from 0 up to the request's largest: the stations a user might jog to."""
+def visible_pool(request: PlanRequest, seed: int) -> CandidateSet:
+    """Random reachable, safe views with the whole target in the image (the
+    request's margin and distance band), at any tilt from 0 up to the
+    request's largest: the stations a user might jog to."""
     r = dataclasses.replace(request, tilt_band_deg=(0.0, request.tilt_band_deg[1]),
                             seed=10_000 + seed, n_candidates=2 * request.n_candidates)
-    return generate_candidates(r).T_base_flange
+    return generate_candidates(r)
 
 
-def trial_sets(cell: Cell, trial: int) -> list[tuple[int, str, list[np.ndarray]]]:
+StationSet = tuple[int, str, list[np.ndarray], list[np.ndarray]]
+"""``(N, method, flange poses (4, 4), joints (6,))`` of one set."""
+
+
+def trial_sets(cell: Cell, trial: int) -> list[StationSet]:
     """Station sets of one trial: planned N, random visible N and 2N, and 2N
     drawn from the planner's own feasible pool, for every N in :data:`SIZES`."""
     rng = np.random.default_rng(2000 + trial)
-    pool = generate_candidates(dataclasses.replace(cell.request, seed=trial)).T_base_flange
+    pool = generate_candidates(dataclasses.replace(cell.request, seed=trial))
     visible = visible_pool(cell.request, trial)
-    sets: list[tuple[int, str, list[np.ndarray]]] = []
+    sets: list[StationSet] = []
     for n in SIZES:
         plan = plan_poses(dataclasses.replace(cell.request, n_poses=n, seed=trial))
-        sets.append((n, "planned", [p.T_base_flange for p in plan.poses]))
+        sets.append((n, "planned", [p.T_base_flange for p in plan.poses],
+                     [p.joints for p in plan.poses]))
         for m, method, src in ((n, "random", visible), (2 * n, "random 2N", visible),
                                (2 * n, "pool 2N", pool)):
-            if m <= len(src):
-                sets.append((n, method, list(src[rng.choice(len(src), m, replace=False)])))
+            if m <= len(src.joints):
+                pick = rng.choice(len(src.joints), m, replace=False)
+                sets.append((n, method, list(src.T_base_flange[pick]), list(src.joints[pick])))
     return sets
 
 
-def run_trial(args: tuple[Cell, int, str | None, str]
+def run_trial(args: tuple[Cell, int, str | None, str, str]
               ) -> list[tuple[int, str, int, dict, tuple | None]]:
     """Predicted sigma and (unless ``mode`` is None) solve error of every set of one trial."""
-    cell, trial, mode, robot_prior = args
-    shooter = Shooter(cell, 1000 + trial, mode or "synthetic", robot_prior)
+    cell, trial, mode, robot_prior, robot_error = args
+    shooter = Shooter(cell, 1000 + trial, mode or "synthetic", robot_prior, robot_error)
     out = []
-    for n, method, stations in trial_sets(cell, trial):
+    for n, method, stations, joints in trial_sets(cell, trial):
         pred = predicted_sigma(cell.request, stations)
-        err = shooter.solve_errors(stations) if mode is not None else None
+        err = shooter.solve_errors(stations, joints) if mode is not None else None
         out.append((n, method, len(stations), pred, err))
     return out
 
@@ -202,9 +240,9 @@ METHOD_ORDER = {"planned": 0, "random": 1, "random 2N": 2, "pool 2N": 3}
 
 
 def compare(cell: Cell, trials: int, mode: str | None, jobs: int = 1,
-            robot_prior: str = "auto") -> list[dict]:
+            robot_prior: str = "auto", robot_error: str = "random") -> list[dict]:
     """Rows of predicted sigma and actual error per station set; ``mode`` None: no solve."""
-    work = [(cell, t, mode, robot_prior) for t in range(trials)]
+    work = [(cell, t, mode, robot_prior, robot_error) for t in range(trials)]
     if jobs > 1:
         with multiprocessing.Pool(jobs) as pool:
             results = pool.map(run_trial, work)
@@ -278,7 +316,7 @@ def timing(cell: Cell, repeats: int = 5) -> tuple[float, float, int]:
 
 
 def print_table(title: str, cells: list[Cell], trials: int, mode: str | None,
-                jobs: int = 1, robot_prior: str = "auto") -> None:
+                jobs: int = 1, robot_prior: str = "auto", robot_error: str = "random") -> None:
     head = (f"{'setup':<12} {'stations':<15} {'pred X deg':>10} {'pred X mm':>9} "
             f"{'err X deg':>9} {'err X mm':>8} {'pred Y deg':>10} {'pred Y mm':>9} "
             f"{'err Y deg':>9} {'err Y mm':>8} {'fail':>4}")
@@ -286,9 +324,9 @@ def print_table(title: str, cells: list[Cell], trials: int, mode: str | None,
           "trials, per axis = |error| / sqrt 3); X = camera mount, Y = target mount")
     print(head)
     print("-" * len(head))
-    ratios = []
+    ratios, predicted_ratios = [], []
     for cell in cells:
-        rows = compare(cell, trials, mode, jobs, robot_prior)
+        rows = compare(cell, trials, mode, jobs, robot_prior, robot_error)
         for row in rows:
             p, e = row["pred"], row["err"]
             label = f"{row['method']} ({row['n']})"
@@ -296,11 +334,22 @@ def print_table(title: str, cells: list[Cell], trials: int, mode: str | None,
                   f"{e[1]:>8.3f} {p[2]:>10.4f} {p[3]:>9.3f} {e[2]:>9.4f} {e[3]:>8.3f} "
                   f"{row['failed']:>4}")
         print()
-        by = {(r["base"], r["method"]): r["by_trial"] for r in rows}
+        by = {(r["base"], r["method"]): r for r in rows}
         for n in SIZES:
-            if mode is not None and (n, "random 2N") in by:
-                ratios.append((cell.name, n, error_ratio(by[(n, "planned")],
-                                                         by[(n, "random 2N")])))
+            if (n, "random 2N") in by:
+                planned, random2 = by[(n, "planned")], by[(n, "random 2N")]
+                predicted = [p / q for p, q in zip(planned["pred"], random2["pred"], strict=True)]
+                predicted_ratios.append((cell.name, n, predicted))
+                if mode is not None:
+                    ratios.append((cell.name, n, error_ratio(planned["by_trial"],
+                                                             random2["by_trial"])))
+    print("predicted 1-sigma of planned N / random 2N (medians over the trials; what the "
+          "planner's information model says is attainable)")
+    print(f"{'setup':<12} {'N':>3} " + "".join(f"{c:>10}" for c in ("X deg", "X mm", "Y deg",
+                                                                  "Y mm")))
+    for name, n, cols in predicted_ratios:
+        print(f"{name:<12} {n:>3} " + "".join(f"{r:>10.2f}" for r in cols))
+    print()
     if ratios:
         print("actual error of planned N / random 2N (RMS over the trials both solved; "
               "< 1: planned is better) [90 % paired bootstrap interval over trials]")
@@ -325,6 +374,9 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--pixel-noise-px", type=float, default=None,
                     help="corner noise the planner weighs stations by and the synthetic corners "
                          "carry [px] (default: the config's; the rendered images have ~0.004)")
+    ap.add_argument("--robot-error", choices=ROBOT_ERRORS, default="random",
+                    help="how the reported flange pose departs from the true one: 'random' "
+                         "as the planner models it, or the simulated cell's 'as-built' arm")
     args = ap.parse_args(argv)
     cells = [load_cell(p) for p in CONFIGS]
     if args.pixel_noise_px is not None:
@@ -333,11 +385,12 @@ def main(argv: list[str]) -> int:
     if args.no_solve:
         print_table("predicted only", cells, args.trials, None, args.jobs)
     else:
-        print_table(f"synthetic corners, robot prior {args.robot_prior}", cells,
-                    args.synthetic_trials, "synthetic", args.jobs, args.robot_prior)
+        what = f"robot prior {args.robot_prior}, {args.robot_error} robot error"
+        print_table(f"synthetic corners, {what}", cells, args.synthetic_trials, "synthetic",
+                    args.jobs, args.robot_prior, args.robot_error)
         if args.trials > 0:
-            print_table(f"rendered images, robot prior {args.robot_prior}", cells, args.trials,
-                        "rendered", args.jobs, args.robot_prior)
+            print_table(f"rendered images, {what}", cells, args.trials, "rendered", args.jobs,
+                        args.robot_prior, args.robot_error)
     print(f"{'setup':<12} {'feasible':>8} {'plan 15 of 2000 [s]':>20} {'selection [s]':>14}")
     for cell in cells:
         whole, select, feasible = timing(cell)
