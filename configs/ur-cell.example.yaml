@@ -69,8 +69,9 @@ plan:
 solve:
   model_robot_noise: true
   # auto: how strongly the reported flange poses hold is chosen by held-out
-  # views; estimated: the robot noise estimated from the data is kept (better
-  # with few stations, about 12 or fewer, of an arm whose pose error is random)
+  # views (with 12 stations or fewer only when the robot noise estimated from
+  # the data is implausibly large, over 1 mm or 0.1 deg); estimated: the robot
+  # noise estimated from the data is kept
   robot_prior: auto
   # auto: refine the camera intrinsics jointly only when the corners fit clearly
   # better with them free and held-out views are predicted better (a lens

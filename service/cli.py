@@ -285,9 +285,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "off (default: auto)")
     s.add_argument("--robot-prior", choices=list(ROBOT_PRIOR_CHOICES), default="auto",
                    help="how the reported flange poses are trusted: the prior strength chosen by "
-                        "held-out views (auto), the robot noise estimated from the data "
-                        "(estimated; better with few samples of an arm whose error is random), "
-                        "or the poses taken as exact (exact) (default: auto)")
+                        "held-out views (auto; with 12 samples or fewer only when the estimated "
+                        "robot noise is implausibly large, over 1 mm or 0.1 deg), the robot "
+                        "noise estimated from the data (estimated), or the poses taken as exact "
+                        "(exact) (default: auto)")
     s.add_argument("--robot-accuracy-mm", type=float, default=0.0,
                    help="the arm's absolute accuracy (1 sigma) added to the uncertainty [mm]")
     s.add_argument("--robot-accuracy-deg", type=float, default=0.0,

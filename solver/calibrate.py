@@ -33,7 +33,10 @@
    the held-out gain is taken for chance and the estimated noise kept. On
    the planning benchmark's 15 planned stations, whose robot error is
    random, two of 30 trials had picked a weaker prior this way and ended
-   0.10-0.18 deg off instead of 0.007 deg.
+   0.10-0.18 deg off instead of 0.007 deg. With leave-one-out selection
+   (:data:`LOO_BELOW` samples or fewer) a weaker prior is only considered
+   when the estimated robot noise is larger than an arm's pose error
+   plausibly is (``prior_choice_min_robot_noise_mm`` / ``_deg``).
 7. Intrinsics choice (``refine_intrinsics="auto"``): the intrinsics are
    refined jointly only when the corners fit clearly better with them free
    (likelihood-ratio test) and held-out views are predicted better
@@ -119,14 +122,25 @@ class SolveOptions:
     estimate_noise : estimate the noise scales by variance component estimation.
     min_axis_spread_deg : the relative rotation axes must spread at least this much.
     robot_prior : ``"auto"`` chooses the robot-prior scale by cross-validation
-        (:func:`select_robot_prior`); ``"estimated"`` keeps the scales estimated
-        by variance components (better for few samples of an arm whose pose
-        error is random: the choice by leave-one-out then often picks a weaker
-        prior by chance).
+        (:func:`select_robot_prior`; with 12 samples or fewer only when the
+        estimated robot noise is implausibly large, see
+        ``prior_choice_min_robot_noise_mm``); ``"estimated"`` keeps the scales
+        estimated by variance components.
     min_samples_for_selection : fewest used samples for the ``"auto"`` choice.
     prior_selection_min_z : paired standard errors by which a weaker robot prior
         must predict held-out views better to be chosen (:func:`choose_prior_factor`);
         None: :func:`default_prior_min_z` of the number of used samples.
+    prior_choice_min_robot_noise_mm, prior_choice_min_robot_noise_deg : with
+        :data:`LOO_BELOW` samples or fewer, a weaker robot prior is considered
+        only when the estimated robot noise exceeds one of these (per axis).
+        An arm's reported pose is off by at most about 1 mm (absolute
+        accuracy; repeatability is 0.03-0.1 mm); a larger estimate says the
+        robot-noise model is absorbing some other misfit, and held-out views
+        are then the better judge. Below them, leave-one-out picks a weaker
+        prior by chance: on the simulated cells with 6 and 10 planned
+        stations (random robot error, and the as-built arm of
+        ``service.sim``), in 10-50 % of the runs, multiplying the rotation
+        error by about 5 with no better prediction of new views.
     robot_accuracy_mm, robot_accuracy_deg : the arm's absolute accuracy (1 sigma
         per axis), added to the reported uncertainty as a systematic term
         (:func:`solver.uncertainty.with_robot_accuracy`).
@@ -147,6 +161,8 @@ class SolveOptions:
     robot_prior: str = "auto"
     min_samples_for_selection: int = 6
     prior_selection_min_z: float | None = None
+    prior_choice_min_robot_noise_mm: float = 1.0
+    prior_choice_min_robot_noise_deg: float = 0.1
     robot_accuracy_mm: float = 0.0
     robot_accuracy_deg: float = 0.0
 
@@ -344,7 +360,8 @@ class PriorSelection:
     ----------
     factor : chosen multiplier of the estimated robot noise scales (0: robot
         poses taken as exact).
-    cv_rms_px : ``{factor: held-out reprojection RMS [px]}`` of every candidate.
+    cv_rms_px : ``{factor: held-out reprojection RMS [px]}`` of every candidate
+        (empty: no candidate was scored, see :func:`_prior_choice_warranted`).
     specification_p : p-value of :func:`prior_change_statistic` for the
         factor the held-out views chose (None: not tested).
     """
@@ -657,6 +674,18 @@ def prior_change_statistic(estimated_fit: RefineResult, weaker_fit: RefineResult
     return float(np.sum(z**2 / w[keep])), int(np.count_nonzero(keep))
 
 
+def _prior_choice_warranted(n_samples: int, estimated: NoiseModel, opts: SolveOptions) -> bool:
+    """Whether held-out views are asked for a weaker robot prior: always with
+    k-fold selection (more than :data:`LOO_BELOW` samples); with
+    leave-one-out only when the estimated robot noise exceeds
+    ``opts.prior_choice_min_robot_noise_mm`` or ``_deg`` (per axis)."""
+    if n_samples > LOO_BELOW:
+        return True
+    return bool(1000.0 * estimated.sigma_robot_trans_m > opts.prior_choice_min_robot_noise_mm
+                or np.degrees(estimated.sigma_robot_rot_rad)
+                > opts.prior_choice_min_robot_noise_deg)
+
+
 def _select_and_refit(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Intrinsics,
                       fit: RefineResult, opts: SolveOptions
                       ) -> tuple[RefineResult, NoiseModel, PriorSelection | None]:
@@ -671,6 +700,8 @@ def _select_and_refit(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Intr
     if (exact_data or not (opts.refine and opts.model_robot_noise and opts.robot_prior == "auto"
                            and len(obs) >= opts.min_samples_for_selection)):
         return fit, estimated, None
+    if not _prior_choice_warranted(len(obs), estimated, opts):
+        return fit, estimated, PriorSelection(factor=1.0, cv_rms_px={})
     min_z = opts.prior_selection_min_z
     if min_z is None:
         min_z = default_prior_min_z(len(obs))

@@ -24,6 +24,10 @@ from solver.uncertainty import pose_covariance_in_parent, pose_sigma
 SETUPS = ["eye_to_hand", "eye_in_hand"]
 
 
+ALWAYS_CHOOSE = {"prior_choice_min_robot_noise_mm": 0.0, "prior_choice_min_robot_noise_deg": 0.0}
+"""Options that let held-out views choose the robot prior at any estimated noise."""
+
+
 def _clean(setup, n=10, seed=0):
     return realistic_scene(setup, n, np.random.default_rng(seed), pixel_noise_px=0.0,
                            robot_rot_noise_rad=0.0, robot_trans_noise_m=0.0)
@@ -221,10 +225,30 @@ def test_per_sample_quality_reports_the_chain_residual_of_each_sample():
 def test_a_weaker_robot_prior_rejects_no_sample_the_estimated_noise_accepts(seed):
     scene = realistic_scene("eye_in_hand", 10, np.random.default_rng(seed))
     accepted = calibrate(scene.problem, SolveOptions(robot_prior="estimated"))
-    res = calibrate(scene.problem, SolveOptions(prior_selection_min_z=0.0))
+    res = calibrate(scene.problem, SolveOptions(prior_selection_min_z=0.0, **ALWAYS_CHOOSE))
     assert accepted.samples_rejected == []
     assert res.noise["robot_prior_factor"] < 1.0
     assert res.samples_rejected == []
+
+
+@pytest.mark.parametrize("setup", SETUPS)
+def test_few_samples_with_plausible_robot_noise_keep_the_estimated_noise(setup):
+    problem = realistic_scene(setup, 8, np.random.default_rng(30)).problem
+    res = calibrate(problem, SolveOptions(refine_intrinsics=False))
+    estimated = calibrate(problem, SolveOptions(refine_intrinsics=False, robot_prior="estimated"))
+    assert res.noise["robot_translation_mm"] < 1.0 and res.noise["robot_rotation_deg"] < 0.1
+    assert res.noise["robot_prior_factor"] == 1.0
+    assert not any(k.startswith("cv_rms_px_prior_") for k in res.noise)
+    np.testing.assert_allclose(res.X, estimated.X)
+
+
+def test_few_samples_with_implausibly_large_robot_noise_ask_held_out_views():
+    problem = realistic_scene("eye_in_hand", 8, np.random.default_rng(31),
+                              robot_rot_noise_rad=np.radians(0.3),
+                              robot_trans_noise_m=3e-3).problem
+    res = calibrate(problem, SolveOptions(refine_intrinsics=False))
+    assert res.noise["robot_translation_mm"] > 1.0
+    assert "cv_rms_px_prior_0" in res.noise
 
 
 def test_prior_factor_stays_at_the_estimated_noise_without_clear_evidence():
@@ -372,7 +396,7 @@ def test_default_solve_keeps_intrinsics_that_are_right(setup):
 @pytest.mark.parametrize(("setup", "seed"), [("eye_to_hand", 6), ("eye_in_hand", 5)])
 def test_a_weaker_robot_prior_does_not_make_right_intrinsics_look_wrong(setup, seed):
     scene = realistic_scene(setup, 6, np.random.default_rng(seed))
-    res = calibrate(scene.problem)
+    res = calibrate(scene.problem, SolveOptions(**ALWAYS_CHOOSE))
     assert res.noise["robot_prior_factor"] < 1.0
     assert res.noise["intrinsics_refined"] == 0.0
     np.testing.assert_array_equal(res.intrinsics.K, scene.problem.intrinsics.K)
