@@ -136,11 +136,14 @@ class SolveOptions:
         An arm's reported pose is off by at most about 1 mm (absolute
         accuracy; repeatability is 0.03-0.1 mm); a larger estimate says the
         robot-noise model is absorbing some other misfit, and held-out views
-        are then the better judge. Below them, leave-one-out picks a weaker
-        prior by chance: on the simulated cells with 6 and 10 planned
-        stations (random robot error, and the as-built arm of
-        ``service.sim``), in 10-50 % of the runs, multiplying the rotation
-        error by about 5 with no better prediction of new views.
+        are then the better judge (of the 28 training sets of 6 views of
+        each real ViSP set, all eye-in-hand ones estimate 2.6-3.6 mm and
+        keep the choice, and 23 eye-to-hand ones). Below them, leave-one-out picks a
+        weaker prior by chance: on the simulated cells with 6 and 10
+        planned stations (random robot error, and the as-built arm of
+        ``service.sim``), in 10-55 % of the runs, multiplying the RMS
+        rotation error by up to about 5 with no better prediction of new
+        views.
     robot_accuracy_mm, robot_accuracy_deg : the arm's absolute accuracy (1 sigma
         per axis), added to the reported uncertainty as a systematic term
         (:func:`solver.uncertainty.with_robot_accuracy`).
