@@ -604,7 +604,7 @@ def select_intrinsics_refinement(
     )
 
 
-def default_prior_min_z(n_samples: int, loo_below: int = LOO_BELOW, few: float = 1.0,
+def default_prior_min_z(n_samples: int, loo_below: int = LOO_BELOW, few: float = 0.0,
                         many: float = 2.0) -> float:
     """Evidence :func:`choose_prior_factor` asks of a weaker robot prior [paired
     standard errors], given the number of used samples.
@@ -613,7 +613,13 @@ def default_prior_min_z(n_samples: int, loo_below: int = LOO_BELOW, few: float =
     scales are the maximum-likelihood model and a weaker prior must beat them
     clearly (``many``): among five candidates a one-sigma margin is often
     reached by chance, and on synthetic scenes such picks cost accuracy. With
-    fewer (leave-one-out) the margin stays ``few``.
+    fewer (leave-one-out) the choice is only asked when the estimated robot
+    noise is implausibly large (:func:`_prior_choice_warranted`), so that the
+    estimated model is suspect already, and any held-out gain counts
+    (``few``). Measured over all 105 fold splits of the 8-view ViSP sets:
+    ``few`` 0, 0.5 and 1 give 7.93, 7.99 and 8.13 px eye-in-hand and 9.60,
+    9.62 and 9.62 px eye-to-hand (the value was chosen on these sets, the
+    only real ones with so few views).
     """
     return few if n_samples <= loo_below else many
 

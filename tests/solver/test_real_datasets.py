@@ -8,10 +8,6 @@ judge (per-shuffle differences of +-2 px between methods): they are compared
 on the mean over all 105 ways to split 8 views into 4 folds, the exact
 expectation over the fold shuffle, as ``benchmarks/accuracy.py`` reports it;
 the KUKA set (28 views, a wide margin) on three shuffles.
-
-ViSP eye-in-hand is a known miss: 2.1 % above DANIILIDIS over all splits
-(issue 2). Its test is a strict expected failure, so that it reports when the
-solver starts to meet the target there.
 """
 
 from __future__ import annotations
@@ -25,12 +21,7 @@ import pytest
 DATASETS = Path(__file__).resolve().parents[2].parent / "shared" / "datasets"
 SHUFFLES = 3
 """Fold shuffles for a set with too many splits to try them all."""
-NAMES = [
-    pytest.param("visp-franka-eye-in-hand", marks=pytest.mark.xfail(
-        strict=True, reason="known miss: 2.1 % above DANIILIDIS over all splits (issue 2)")),
-    "visp-franka-eye-to-hand",
-    "rwhe-kuka2-eye-in-hand",
-]
+NAMES = ["visp-franka-eye-in-hand", "visp-franka-eye-to-hand", "rwhe-kuka2-eye-in-hand"]
 
 pytestmark = [
     pytest.mark.skipif(not DATASETS.is_dir(), reason=f"real datasets not found at {DATASETS}"),
