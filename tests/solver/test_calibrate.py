@@ -225,7 +225,7 @@ def test_per_sample_quality_reports_the_chain_residual_of_each_sample():
 def test_a_weaker_robot_prior_rejects_no_sample_the_estimated_noise_accepts(seed):
     scene = realistic_scene("eye_in_hand", 10, np.random.default_rng(seed))
     accepted = calibrate(scene.problem, SolveOptions(robot_prior="estimated"))
-    res = calibrate(scene.problem, SolveOptions(prior_selection_min_z=0.0, **ALWAYS_CHOOSE))
+    res = calibrate(scene.problem, SolveOptions(**ALWAYS_CHOOSE))
     assert accepted.samples_rejected == []
     assert res.noise["robot_prior_factor"] < 1.0
     assert res.samples_rejected == []

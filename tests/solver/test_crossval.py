@@ -59,10 +59,15 @@ def test_over_splits_each_training_set_is_fitted_once():
 
 def test_over_splits_scores_each_split_as_one_holdout_does():
     scene = realistic_scene("eye_in_hand", 8, np.random.default_rng(4))
+
+    def fit(p):
+        X = scene.X_true.copy()
+        X[0, 3] += 1e-4 * sum(s.index for s in p.samples)
+        return X, scene.Y_true
+
     splits = [fold_assignment(8, 4, seed) for seed in range(3)]
-    out = holdout_over_splits(scene.problem, lambda p: (scene.X_true, scene.Y_true), splits)
-    alone = [holdout_reprojection(scene.problem, lambda p: (scene.X_true, scene.Y_true),
-                                  folds=f).rms_px for f in splits]
+    out = holdout_over_splits(scene.problem, fit, splits)
+    alone = [holdout_reprojection(scene.problem, fit, folds=f).rms_px for f in splits]
     np.testing.assert_allclose(out.per_split_rms_px, alone)
     assert out.mean_rms_px == pytest.approx(np.mean(alone))
-    assert out.mean_rms_px > 0
+    assert len(set(np.round(alone, 9))) == 3
