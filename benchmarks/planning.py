@@ -38,8 +38,10 @@ simulated cell's arm (perturbed DH parameters and joint offsets plus encoder
 noise): a smooth, pose-dependent error that biases every station set alike,
 so the translation errors approach a common floor.
 
-Last, the time to plan 15 from 2,000 candidates (whole ``plan_poses`` and the
-selection alone: greedy D-optimal and exchange).
+Last, the time to plan 15 from one batch of 2,000 candidates (whole
+``plan_poses`` and the selection alone: greedy D-optimal and exchange), and
+that of the config's plan, which samples further batches while fewer than
+``plan.min_feasible`` candidates are feasible.
 
 Run by hand::
 
@@ -70,6 +72,7 @@ sys.path.insert(0, str(ROOT))
 from planner.candidates import (  # noqa: E402
     CandidateSet,
     camera_target_from_flange,
+    candidate_pool,
     generate_candidates,
 )
 from planner.kinematics import fk  # noqa: E402
@@ -80,7 +83,7 @@ from planner.selection import (  # noqa: E402
     prior_information,
     station_information,
 )
-from service.cell import plan_request  # noqa: E402
+from service.cell import plan_request, solve_options  # noqa: E402
 from service.config import load_config  # noqa: E402
 from service.sim.rtde_motion import ErrorModel  # noqa: E402
 from solver.calibrate import SolveOptions, calibrate  # noqa: E402
@@ -103,6 +106,7 @@ class Cell:
     X_true: np.ndarray
     Y_true: np.ndarray
     render: RenderOptions
+    options: SolveOptions
 
 
 def load_cell(path: str) -> Cell:
@@ -116,6 +120,7 @@ def load_cell(path: str) -> Cell:
         X_true=np.asarray(X_true, dtype=float),
         Y_true=np.asarray(Y_true, dtype=float),
         render=RenderOptions(blur_sigma_px=r.blur_sigma_px, noise_std=r.noise_std),
+        options=solve_options(cfg),
     )
 
 
@@ -141,7 +146,7 @@ class Shooter:
     def __init__(self, cell: Cell, seed: int, mode: str, robot_prior: str = "auto",
                  robot_error: str = "random"):
         self.cell, self.seed, self.mode = cell, seed, mode
-        self.options = SolveOptions(robot_prior=robot_prior)
+        self.options = dataclasses.replace(cell.options, robot_prior=robot_prior)
         self.cache: dict[bytes, Sample] = {}
         self.ids, self.points = target_points(cell.request.target)
         self.arm = (ErrorModel.realistic(cell.request.model, np.random.default_rng(seed))
@@ -208,7 +213,7 @@ def trial_sets(cell: Cell, trial: int) -> list[StationSet]:
     """Station sets of one trial: planned N, random visible N and 2N, and 2N
     drawn from the planner's own feasible pool, for every N in :data:`SIZES`."""
     rng = np.random.default_rng(2000 + trial)
-    pool = generate_candidates(dataclasses.replace(cell.request, seed=trial))
+    pool = candidate_pool(dataclasses.replace(cell.request, seed=trial))
     visible = visible_pool(cell.request, trial)
     sets: list[StationSet] = []
     for n in SIZES:
@@ -293,14 +298,25 @@ def error_ratio(planned: dict[int, np.ndarray], baseline: dict[int, np.ndarray],
     return [(float(r), float(lo), float(hi)) for r, lo, hi in zip(ratio, low, high, strict=True)]
 
 
-def timing(cell: Cell, repeats: int = 5) -> tuple[float, float, int]:
-    request = dataclasses.replace(cell.request, n_poses=15, n_candidates=2000)
+def _plan_time(request: PlanRequest, repeats: int) -> float:
     plan_poses(request)
-    whole = []
+    times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         plan_poses(request)
-        whole.append(time.perf_counter() - t0)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def timing(cell: Cell, repeats: int = 5) -> tuple[float, float, int, float, int, int]:
+    """Median times [s] to plan 15 from one batch of 2000 candidates, of the
+    selection alone, and of the config's plan (batches until ``min_feasible``);
+    with the feasible and sampled counts."""
+    request = dataclasses.replace(cell.request, n_poses=15, n_candidates=2000, min_feasible=0)
+    whole = _plan_time(request, repeats)
+    default = dataclasses.replace(cell.request, n_poses=15)
+    pool = candidate_pool(default)
+    default_time = _plan_time(default, repeats)
     cands = generate_candidates(request)
     L = information_factors(station_information(
         cands.jacobians, request.pixel_noise_px, request.robot_rot_noise_rad,
@@ -312,7 +328,8 @@ def timing(cell: Cell, repeats: int = 5) -> tuple[float, float, int]:
         t0 = time.perf_counter()
         d_optimal(L, 15, prior)
         select.append(time.perf_counter() - t0)
-    return statistics.median(whole), statistics.median(select), len(cands)
+    return (whole, statistics.median(select), len(cands), default_time, len(pool),
+            pool.considered)
 
 
 def print_table(title: str, cells: list[Cell], trials: int, mode: str | None,
@@ -391,10 +408,12 @@ def main(argv: list[str]) -> int:
         if args.trials > 0:
             print_table(f"rendered images, {what}", cells, args.trials, "rendered", args.jobs,
                         args.robot_prior, args.robot_error)
-    print(f"{'setup':<12} {'feasible':>8} {'plan 15 of 2000 [s]':>20} {'selection [s]':>14}")
+    print(f"{'setup':<12} {'feasible':>8} {'plan 15 of 2000 [s]':>20} {'selection [s]':>14} "
+          f"{'config: feasible / sampled':>27} {'plan 15 [s]':>12}")
     for cell in cells:
-        whole, select, feasible = timing(cell)
-        print(f"{cell.name:<12} {feasible:>8} {whole:>20.3f} {select:>14.4f}")
+        whole, select, feasible, default, pooled, sampled = timing(cell)
+        print(f"{cell.name:<12} {feasible:>8} {whole:>20.3f} {select:>14.4f} "
+              f"{f'{pooled} / {sampled}':>27} {default:>12.3f}")
     return 0
 
 

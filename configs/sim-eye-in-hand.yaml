@@ -15,6 +15,8 @@ robot:
   timeout_s: 20.0
   absolute_accuracy_mm: 0.3  # 1 sigma, added to the reported uncertainty (the simulated arm's
   absolute_accuracy_deg: 0.03 # reported poses carry a kinematic bias of this size)
+  pose_repeatability_mm: 0.03 # datasheet pose repeatability (ISO 9283, "±" mm): the robot prior is never
+                             # made tighter than it (the simulated arm's encoder noise is larger)
 
 camera:
   driver: sim                # sim | opencv | folder
@@ -47,7 +49,9 @@ envelope:
 
 plan:
   n_poses: 14
-  n_candidates: 2000
+  n_candidates: 2000         # sampled per batch; more batches while fewer than min_feasible are
+  min_feasible: 500          # feasible, up to max_candidates sampled in all
+  max_candidates: 10000
   distance_band_m: [0.45, 0.9]
   tilt_band_deg: [15.0, 45.0]
   margin_px: 40.0

@@ -17,6 +17,8 @@ robot:
   timeout_s: 30.0            # longest single move or controller call
   absolute_accuracy_mm: 0.5  # EDIT: the arm's absolute accuracy in the calibration volume
   absolute_accuracy_deg: 0.05 #      (1 sigma); the data cannot see it, so it is added to the result's uncertainty
+  pose_repeatability_mm: 0.03 # EDIT: the datasheet's pose repeatability (ISO 9283, "±" mm; UR5e 0.03,
+                             #       see the datasheet); the robot prior is never made tighter than it
 
 camera:
   driver: opencv             # opencv (UVC/V4L2 device or stream URL) | folder (dry runs from images)
@@ -54,7 +56,9 @@ envelope:                    # everything the flange and the target may reach, b
 
 plan:
   n_poses: 15
-  n_candidates: 2000
+  n_candidates: 2000         # sampled per batch; more batches while fewer than min_feasible are
+  min_feasible: 500          # feasible, up to max_candidates sampled in all
+  max_candidates: 10000
   distance_band_m: [0.45, 0.9]      # camera to target centre; keep it in focus
   tilt_band_deg: [15.0, 45.0]
   margin_px: 60.0                   # target corners this far inside the image border

@@ -400,10 +400,14 @@ def _subset(jac: StationJacobians, keep: np.ndarray, n_points: int) -> StationJa
     )
 
 
-def generate_candidates(request: PlanRequest) -> CandidateSet:
-    """Sample ``request.n_candidates`` stations and keep the feasible ones."""
+def generate_candidates(request: PlanRequest, batch: int = 0) -> CandidateSet:
+    """Sample ``request.n_candidates`` stations and keep the feasible ones.
+
+    ``batch`` > 0 draws a further, independent sample for the same request
+    (see :func:`candidate_pool`).
+    """
     r = request
-    rng = np.random.default_rng(r.seed)
+    rng = np.random.default_rng(r.seed if batch == 0 else [r.seed, batch])
     X, Y = np.asarray(r.X_guess, dtype=float), np.asarray(r.Y_guess, dtype=float)
     q_home = np.asarray(r.q_home, dtype=float)
     x_err = (np.radians(r.X_guess_rot_err_deg), r.X_guess_trans_err_m)
@@ -517,3 +521,57 @@ def generate_candidates(request: PlanRequest) -> CandidateSet:
         branch=branch,
         funnel=funnel,
     )
+
+
+def merge_candidates(sets: list[CandidateSet]) -> CandidateSet:
+    """One candidate set from batches of the same request (stage counts and
+    rejection reasons added up)."""
+    if len(sets) == 1:
+        return sets[0]
+    funnel = Funnel(
+        stages=[(label, sum(s.funnel.stages[i][1] for s in sets))
+                for i, (label, _) in enumerate(sets[0].funnel.stages)],
+        reasons=sum((s.funnel.reasons for s in sets), Counter()),
+    )
+    for s in sets:
+        for key, text in s.funnel.examples.items():
+            funnel.examples.setdefault(key, text)
+    jac = [s.jacobians for s in sets]
+    return CandidateSet(
+        T_camera_target=np.concatenate([s.T_camera_target for s in sets]),
+        T_base_flange=np.concatenate([s.T_base_flange for s in sets]),
+        joints=np.concatenate([s.joints for s in sets]),
+        jacobians=StationJacobians(*(np.concatenate([getattr(j, f) for j in jac]) for f in (
+            "uv_px", "valid", "d_uv_d_X", "d_uv_d_Y", "d_uv_d_robot"))),
+        margin_px=np.concatenate([s.margin_px for s in sets]),
+        robust_margin_px=np.concatenate([s.robust_margin_px for s in sets]),
+        distance_m=np.concatenate([s.distance_m for s in sets]),
+        tilt_deg=np.concatenate([s.tilt_deg for s in sets]),
+        considered=sum(s.considered for s in sets),
+        branch=sets[0].branch,
+        funnel=funnel,
+    )
+
+
+def candidate_pool(request: PlanRequest) -> CandidateSet:
+    """The feasible candidates the planner selects from.
+
+    One batch of ``request.n_candidates``, then further batches while fewer
+    than ``request.min_feasible`` are feasible and fewer than
+    ``request.max_candidates`` have been sampled. Where few samples are
+    feasible (the eye-in-hand sim cell keeps about 7 %), a larger pool
+    holds more extreme stations for the selection: there, from 136 feasible
+    of 2,000 to 570 of 8,000, the predicted 1-sigma of 15 planned stations
+    over that of 30 random ones went from 0.78 / 0.92 to 0.70 / 0.85
+    (camera rotation / translation, 0.2 px corner noise; median of 6 trials
+    of ``benchmarks/planning.py --no-solve``).
+    """
+    sets = [generate_candidates(request)]
+    sampled = sets[0].considered
+    batch = 1
+    while (sum(len(s) for s in sets) < request.min_feasible
+           and sampled + request.n_candidates <= request.max_candidates):
+        sets.append(generate_candidates(request, batch=batch))
+        sampled += sets[-1].considered
+        batch += 1
+    return merge_candidates(sets)

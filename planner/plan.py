@@ -22,7 +22,7 @@ import numpy as np
 from planner.candidates import (
     CandidateSet,
     camera_target_from_flange,
-    generate_candidates,
+    candidate_pool,
     mount_points,
 )
 from planner.kinematics import branch_of, fk, joint_travel_time_s
@@ -69,6 +69,10 @@ class PlanRequest:
     n_poses : stations wanted.
     n_candidates : candidate stations sampled (each placed where the target
         fits the image, see :func:`planner.candidates.sample_camera_target_poses`).
+    min_feasible, max_candidates : while fewer than ``min_feasible`` candidates
+        are feasible, sample further batches of ``n_candidates``, up to
+        ``max_candidates`` sampled in all (:func:`planner.candidates.candidate_pool`;
+        0: one batch).
     distance_band_m : camera-to-target-centre distance [m].
     tilt_band_deg : angle between the viewing ray and the target normal [deg].
     margin_px : smallest distance of the target to the image border [px], kept
@@ -93,6 +97,8 @@ class PlanRequest:
     envelope: Envelope
     n_poses: int = 15
     n_candidates: int = 2000
+    min_feasible: int = 0
+    max_candidates: int = 0
     distance_band_m: tuple[float, float] = (0.45, 0.9)
     tilt_band_deg: tuple[float, float] = (15.0, 45.0)
     margin_px: float = 40.0
@@ -338,7 +344,7 @@ def plan_poses(request: PlanRequest) -> Plan:
     )
     if reason:
         raise PlanningError(f"the home configuration is not safe: {reason}")
-    cands = generate_candidates(request)
+    cands = candidate_pool(request)
     if len(cands) < request.n_poses:
         raise PlanningError(_infeasible_reason(request, cands))
     F = _information(request, cands.jacobians)

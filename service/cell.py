@@ -23,6 +23,7 @@ def solve_options(config: CellConfig) -> SolveOptions:
         refine_intrinsics=config.solve.refine_intrinsics,
         robot_accuracy_mm=config.robot.absolute_accuracy_mm,
         robot_accuracy_deg=config.robot.absolute_accuracy_deg,
+        robot_repeatability_mm=config.robot.pose_repeatability_mm,
     )
 
 
@@ -102,6 +103,8 @@ def plan_request(
         envelope=envelope_of(config),
         n_poses=n_poses or p.n_poses,
         n_candidates=p.n_candidates,
+        min_feasible=p.min_feasible,
+        max_candidates=p.max_candidates,
         distance_band_m=tuple(p.distance_band_m),
         tilt_band_deg=tuple(p.tilt_band_deg),
         margin_px=p.margin_px,

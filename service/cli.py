@@ -62,6 +62,24 @@ ROBOT_PRIOR_CHOICES: dict[str, dict] = {
 }
 
 
+def _non_negative(text: str) -> float:
+    """An argparse type: a finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not np.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def _repeatability(args: argparse.Namespace, ds) -> float:
+    """``--robot-repeatability-mm``, else the dataset's ``robot.pose_repeatability_mm``, else 0."""
+    if args.robot_repeatability_mm is not None:
+        return float(args.robot_repeatability_mm)
+    return float(ds.robot_repeatability_mm or 0.0)
+
+
 def cmd_solve(args: argparse.Namespace) -> int:
     from service.dataset import load_dataset
     from service.pipeline import detect_all, prepare, result_json, solve
@@ -79,6 +97,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     result = solve(prepared, SolveOptions(refine_intrinsics=INTRINSICS_CHOICES[args.intrinsics],
                                           robot_accuracy_mm=args.robot_accuracy_mm,
                                           robot_accuracy_deg=args.robot_accuracy_deg,
+                                          robot_repeatability_mm=_repeatability(args, ds),
                                           **ROBOT_PRIOR_CHOICES[args.robot_prior]))
     out = result_json(result, prepared)
     if args.json:
@@ -289,10 +308,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "robot noise is implausibly large, over 1 mm or 0.1 deg), the robot "
                         "noise estimated from the data (estimated), or the poses taken as exact "
                         "(exact) (default: auto)")
-    s.add_argument("--robot-accuracy-mm", type=float, default=0.0,
+    s.add_argument("--robot-accuracy-mm", type=_non_negative, default=0.0,
                    help="the arm's absolute accuracy (1 sigma) added to the uncertainty [mm]")
-    s.add_argument("--robot-accuracy-deg", type=float, default=0.0,
+    s.add_argument("--robot-accuracy-deg", type=_non_negative, default=0.0,
                    help="the arm's orientation accuracy (1 sigma) added to the uncertainty [deg]")
+    s.add_argument("--robot-repeatability-mm", type=_non_negative, default=None,
+                   help="the arm's datasheet pose repeatability (ISO 9283, '±' mm): the robot "
+                        "prior is not made tighter than it (default: the dataset's "
+                        "robot.pose_repeatability_mm, else 0: not declared)")
     s.set_defaults(func=cmd_solve)
 
     s = sub.add_parser("plan", help="plan calibration poses for a cell from its config")

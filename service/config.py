@@ -53,6 +53,7 @@ class RobotConfig(_Strict):
     timeout_s: float = Field(20.0, gt=0)
     absolute_accuracy_mm: float = Field(0.3, ge=0, le=20)
     absolute_accuracy_deg: float = Field(0.03, ge=0, le=5)
+    pose_repeatability_mm: float = Field(0.03, ge=0, le=5)
 
     @field_validator("model")
     @classmethod
@@ -140,6 +141,8 @@ class EnvelopeConfig(_Strict):
 class PlanConfig(_Strict):
     n_poses: int = Field(14, ge=3, le=100)
     n_candidates: int = Field(2000, ge=50)
+    min_feasible: int = Field(500, ge=0)
+    max_candidates: int = Field(10000, ge=50)
     distance_band_m: tuple[float, float] = (0.45, 0.9)
     tilt_band_deg: tuple[float, float] = (15.0, 45.0)
     margin_px: float = Field(40.0, ge=0)

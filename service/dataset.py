@@ -44,6 +44,7 @@ class Dataset:
     height: int | None
     samples: list[DatasetSample]
     robot_model: str | None = None
+    robot_repeatability_mm: float | None = None
     extra: dict = field(default_factory=dict)
 
     def image(self, i: int) -> np.ndarray:
@@ -157,10 +158,19 @@ def load_dataset(folder: str | Path) -> Dataset:
         q = _floats(joints, 6, f"samples[{i}].joints", src) if joints is not None else None
         samples.append(DatasetSample(image_path=src.parent / str(img), tcp_pose=pose, joints=q))
     robot = d.get("robot") or {}
+    if not isinstance(robot, dict):
+        raise DatasetError(f"{src}: robot: expected a mapping (model, pose_repeatability_mm)")
+    repeatability = robot.get("pose_repeatability_mm")
+    if repeatability is not None:
+        repeatability = float(_floats([repeatability], 1, "robot.pose_repeatability_mm", src)[0])
+        if repeatability < 0:
+            raise DatasetError(f"{src}: robot.pose_repeatability_mm: must be >= 0 "
+                               f"(got {repeatability:g})")
     return Dataset(
         path=src, setup=setup, target=target, intrinsics=intrinsics, width=width,
         height=height, samples=samples,
-        robot_model=robot.get("model") if isinstance(robot, dict) else None,
+        robot_model=robot.get("model"),
+        robot_repeatability_mm=repeatability,
         extra={k: v for k, v in d.items() if k not in ("samples",)},
     )
 
@@ -187,9 +197,14 @@ def write_dataset(
     T_base_flange: list[Array],
     joints: list[Array | None] | None = None,
     robot_model: str | None = None,
+    robot_repeatability_mm: float | None = None,
     extra: dict | None = None,
 ) -> Path:
-    """Write a ``handeye-dataset/1`` folder (PNG images, lossless); returns dataset.yaml."""
+    """Write a ``handeye-dataset/1`` folder (PNG images, lossless); returns dataset.yaml.
+
+    ``robot_repeatability_mm`` is the arm's datasheet pose repeatability (ISO
+    9283, "±" mm), which ``handeye solve`` uses unless told otherwise.
+    """
     folder = Path(folder)
     (folder / "images").mkdir(parents=True, exist_ok=True)
     samples = []
@@ -203,8 +218,13 @@ def write_dataset(
             s["joints"] = [float(x) for x in q]
         samples.append(s)
     doc: dict = {"format": FORMAT, "setup": setup}
+    robot: dict = {}
     if robot_model:
-        doc["robot"] = {"model": robot_model}
+        robot["model"] = robot_model
+    if robot_repeatability_mm is not None:
+        robot["pose_repeatability_mm"] = float(robot_repeatability_mm)
+    if robot:
+        doc["robot"] = robot
     if intrinsics is not None:
         doc["camera"] = {
             "width": int(intrinsics.width), "height": int(intrinsics.height),

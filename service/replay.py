@@ -126,5 +126,6 @@ def export_run(path: str | Path, folder: str | Path) -> Path:
         images=[s.image for s in log.samples],
         T_base_flange=[s.T_base_flange for s in log.samples],
         joints=[s.joints for s in log.samples], robot_model=config.robot.model,
+        robot_repeatability_mm=config.robot.pose_repeatability_mm,
         extra={"source": f"handeye run log {path.name}"},
     )

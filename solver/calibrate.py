@@ -36,7 +36,10 @@
    0.10-0.18 deg off instead of 0.007 deg. With leave-one-out selection
    (:data:`LOO_BELOW` samples or fewer) a weaker prior is only considered
    when the estimated robot noise is larger than an arm's pose error
-   plausibly is (``prior_choice_min_robot_noise_mm`` / ``_deg``).
+   plausibly is (``prior_choice_min_robot_noise_mm`` / ``_deg``). With the
+   arm's pose repeatability declared (``robot_repeatability_mm``), no prior
+   tighter than that repeatability is tried, so robot poses are never taken
+   as exact (:func:`allowed_prior_factors`).
 7. Intrinsics choice (``refine_intrinsics="auto"``): the intrinsics are
    refined jointly only when the corners fit clearly better with them free
    (likelihood-ratio test) and held-out views are predicted better
@@ -147,6 +150,11 @@ class SolveOptions:
     robot_accuracy_mm, robot_accuracy_deg : the arm's absolute accuracy (1 sigma
         per axis), added to the reported uncertainty as a systematic term
         (:func:`solver.uncertainty.with_robot_accuracy`).
+    robot_repeatability_mm : the arm's pose repeatability as its datasheet
+        gives it (ISO 9283 RP, "±" mm; 0: not declared). No arm returns to a
+        pose better than this, so a weaker robot prior is not considered
+        whose translation scale falls below the per-axis sigma it implies
+        (:func:`allowed_prior_factors`).
     """
 
     refine: bool = True
@@ -168,11 +176,15 @@ class SolveOptions:
     prior_choice_min_robot_noise_deg: float = 0.1
     robot_accuracy_mm: float = 0.0
     robot_accuracy_deg: float = 0.0
+    robot_repeatability_mm: float = 0.0
 
     def __post_init__(self) -> None:
         if self.refine_intrinsics not in (True, False, "auto"):
             raise ValueError(f"refine_intrinsics must be true, false or 'auto', got "
                              f"{self.refine_intrinsics!r}")
+        if self.robot_repeatability_mm < 0:
+            raise ValueError(f"robot_repeatability_mm must be >= 0, got "
+                             f"{self.robot_repeatability_mm!r}")
         if self.robot_prior not in ("auto", "estimated"):
             raise ValueError(f"robot_prior must be 'auto' or 'estimated', got "
                              f"{self.robot_prior!r}")
@@ -378,6 +390,16 @@ LOG_Z_SHARE = 0.5
 """Share of ``min_z`` a weaker prior must also reach on the per-view log error ratios."""
 
 
+ISO9283_RP_PER_SIGMA = 3.62
+"""ISO 9283 pose repeatability over the per-axis sigma of an isotropic 3-D
+Gaussian position error: ``RP = mean + 3 sd`` of the distance to the mean
+position, and that distance is ``sigma`` times a chi variable with 3 degrees
+of freedom (mean 1.596, sd 0.673)."""
+
+PRIOR_FACTORS = (1.0, 0.3, 0.1, 0.03, 0.0)
+"""Multipliers of the estimated robot noise scales :func:`select_robot_prior` tries."""
+
+
 def choose_prior_factor(per_view_mse: dict[float, Array], min_z: float = 1.0) -> float:
     """The robot-prior factor to use given each candidate's held-out per-view
     mean squared errors (same views in the same order for every candidate).
@@ -496,7 +518,7 @@ def select_robot_prior(
     Y0: Array,
     noise: NoiseModel,
     opts: SolveOptions,
-    factors: tuple[float, ...] = (1.0, 0.3, 0.1, 0.03, 0.0),
+    factors: tuple[float, ...] = PRIOR_FACTORS,
     k: int = 4,
     max_points: int = 60,
     loo_below: int = LOO_BELOW,
@@ -683,6 +705,32 @@ def prior_change_statistic(estimated_fit: RefineResult, weaker_fit: RefineResult
     return float(np.sum(z**2 / w[keep])), int(np.count_nonzero(keep))
 
 
+def allowed_prior_factors(estimated: NoiseModel, repeatability_mm: float,
+                          factors: tuple[float, ...] = PRIOR_FACTORS) -> tuple[float, ...]:
+    """The robot-prior factors worth trying for an arm of this repeatability.
+
+    A factor scales the estimated robot noise; the scaled translation sigma
+    must stay at or above the per-axis sigma of the arm's repeatability
+    (``repeatability_mm / ISO9283_RP_PER_SIGMA``), which rules out robot
+    poses taken as exact (factor 0) whenever a repeatability is declared.
+    The estimated scales (factor 1) are always kept. On the simulated
+    eye-in-hand cell with 15 planned stations, rendered images (corners
+    good to 0.005 px) and the as-built arm, held-out views chose robot poses
+    exact in 2 of 12 trials and ended 0.59-0.62 deg off; every factor from
+    0.03 to 1 gave 0.015-0.018 deg RMS over the 12 trials, factor 0 gave 0.22 deg.
+
+    Parameters
+    ----------
+    estimated : noise scales estimated by variance components.
+    repeatability_mm : ISO 9283 pose repeatability ("±" mm); 0: no floor.
+    factors : candidates, largest first.
+    """
+    floor_m = 1e-3 * float(repeatability_mm) / ISO9283_RP_PER_SIGMA
+    if floor_m <= 0.0:
+        return tuple(factors)
+    return tuple(f for f in factors if f == 1.0 or f * estimated.sigma_robot_trans_m >= floor_m)
+
+
 def _prior_choice_warranted(n_samples: int, estimated: NoiseModel, opts: SolveOptions) -> bool:
     """Whether held-out views are asked for a weaker robot prior: always with
     k-fold selection (more than :data:`LOO_BELOW` samples); with
@@ -709,13 +757,14 @@ def _select_and_refit(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Intr
     if (exact_data or not (opts.refine and opts.model_robot_noise and opts.robot_prior == "auto"
                            and len(obs) >= opts.min_samples_for_selection)):
         return fit, estimated, None
-    if not _prior_choice_warranted(len(obs), estimated, opts):
+    factors = allowed_prior_factors(estimated, opts.robot_repeatability_mm)
+    if len(factors) < 2 or not _prior_choice_warranted(len(obs), estimated, opts):
         return fit, estimated, PriorSelection(factor=1.0, cv_rms_px={})
     min_z = opts.prior_selection_min_z
     if min_z is None:
         min_z = default_prior_min_z(len(obs))
     selection = select_robot_prior(problem, obs, fit.intrinsics, fit.X, fit.Y, estimated, opts,
-                                   min_z=min_z)
+                                   factors=factors, min_z=min_z)
     if selection.factor == 1.0:
         return fit, estimated, selection
     weaker = _refit_at(problem, obs, intrinsics, fit, estimated, selection.factor, opts)

@@ -106,6 +106,13 @@ def test_missing_dataset_is_one_line_naming_the_file(tmp_path):
     assert len(r.stderr.strip().splitlines()) == 1
 
 
+def test_a_negative_robot_figure_is_a_usage_error_not_a_traceback(rendered_dataset):
+    r = run("solve", str(rendered_dataset), "--robot-repeatability-mm", "-0.03")
+    assert r.returncode == 2
+    assert "--robot-repeatability-mm: must be a finite number >= 0" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
 def test_malformed_yaml_is_named(tmp_path):
     (tmp_path / "dataset.yaml").write_text("format: handeye-dataset/1\nsamples: [\n")
     r = run("solve", str(tmp_path))

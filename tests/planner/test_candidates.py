@@ -9,6 +9,7 @@ import pytest
 
 from planner.candidates import (
     camera_target_from_flange,
+    candidate_pool,
     flange_from_camera_target,
     generate_candidates,
     ik_on_branch,
@@ -110,3 +111,39 @@ def test_vectorised_ik_finds_the_same_branch_solutions_as_the_analytic_ik():
             if on_branch[k]:
                 assert branch_of(request.model, q[k]) == branch
                 np.testing.assert_allclose(fk(request.model, q[k]), T[k], atol=1e-7)
+
+
+def test_a_pool_without_a_feasible_minimum_is_one_batch():
+    request = cell_request("eye_in_hand", n_candidates=400, **BANDS)
+    pool, batch = candidate_pool(request), generate_candidates(request)
+    assert pool.considered == 400
+    np.testing.assert_array_equal(pool.joints, batch.joints)
+
+
+def test_a_pool_samples_further_batches_until_enough_are_feasible():
+    request = cell_request("eye_in_hand", n_candidates=400, min_feasible=150,
+                           max_candidates=8000, **BANDS)
+    first = generate_candidates(request)
+    pool = candidate_pool(request)
+    assert len(first) < 150 <= len(pool)
+    assert pool.considered % 400 == 0 and pool.considered < 8000
+    np.testing.assert_array_equal(pool.joints[:len(first)], first.joints)
+    assert len({q.tobytes() for q in pool.joints}) == len(pool)
+
+
+def test_a_pool_stops_sampling_at_the_candidate_cap():
+    request = cell_request("eye_in_hand", n_candidates=300, min_feasible=10_000,
+                           max_candidates=1000, **BANDS)
+    pool = candidate_pool(request)
+    assert pool.considered == 900
+
+
+def test_a_pooled_funnel_adds_up_its_batches():
+    request = cell_request("eye_in_hand", n_candidates=300, min_feasible=10_000,
+                           max_candidates=600, **BANDS)
+    pool = candidate_pool(request)
+    batches = [generate_candidates(request), generate_candidates(request, batch=1)]
+    assert pool.funnel.stages[0] == ("sampled", 600)
+    assert pool.funnel.stages[-1][1] == len(pool) == sum(len(b) for b in batches)
+    assert sum(pool.funnel.reasons.values()) == sum(sum(b.funnel.reasons.values())
+                                                    for b in batches)

@@ -66,3 +66,23 @@ def test_bad_setup_is_named(tmp_path):
     p.write_text(p.read_text().replace("setup: eye_in_hand", "setup: hand_in_eye"))
     with pytest.raises(DatasetError, match=r"setup: expected one of eye_to_hand, eye_in_hand"):
         load_dataset(tmp_path)
+
+
+def test_a_declared_pose_repeatability_reads_back(tmp_path):
+    write_dataset(tmp_path, setup="eye_in_hand", target=TARGET, intrinsics=INTR,
+                  images=[np.zeros((48, 64), np.uint8)], T_base_flange=[np.eye(4)],
+                  robot_model="ur5e", robot_repeatability_mm=0.03)
+    assert load_dataset(tmp_path).robot_repeatability_mm == pytest.approx(0.03)
+
+
+def test_a_dataset_without_a_repeatability_declares_none(tmp_path):
+    _write(tmp_path)
+    assert load_dataset(tmp_path).robot_repeatability_mm is None
+
+
+def test_a_negative_pose_repeatability_is_named(tmp_path):
+    _write(tmp_path)
+    p = tmp_path / "dataset.yaml"
+    p.write_text(p.read_text().replace("model: ur5e", "model: ur5e, pose_repeatability_mm: -1"))
+    with pytest.raises(DatasetError, match=r"robot.pose_repeatability_mm: must be >= 0"):
+        load_dataset(tmp_path)

@@ -7,10 +7,18 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from solver.calibrate import SolveOptions, calibrate, choose_prior_factor
+from solver.calibrate import (
+    ISO9283_RP_PER_SIGMA,
+    PRIOR_FACTORS,
+    SolveOptions,
+    allowed_prior_factors,
+    calibrate,
+    choose_prior_factor,
+)
 from solver.crossval import fold_assignment, holdout_reprojection
 from solver.outliers import robust_linear, worst_outlier
 from solver.problem import CalibrationError, Detection, mount_motion, unknown_names
+from solver.refine import NoiseModel
 from solver.synthetic import make_scene, realistic_scene
 from solver.transforms import (
     invert_transform,
@@ -328,6 +336,49 @@ def test_k_fold_choice_of_a_weaker_prior_stands_when_the_estimate_moves_beyond_c
                     SolveOptions(refine_intrinsics=False))
     assert res.noise["robot_prior_factor"] < 1.0
     assert res.noise["robot_prior_specification_p"] < PRIOR_TEST_LEVEL
+
+
+def test_every_prior_factor_is_tried_without_a_declared_repeatability():
+    estimated = NoiseModel(0.1, 1e-4, 1e-5)
+    assert allowed_prior_factors(estimated, 0.0) == PRIOR_FACTORS
+
+
+def test_prior_factors_below_the_arms_repeatability_are_not_tried():
+    estimated = NoiseModel(0.1, 1e-4, 0.1e-3)
+    floor_mm = 0.03 / ISO9283_RP_PER_SIGMA
+    allowed = allowed_prior_factors(estimated, 0.03)
+    assert 0.0 not in allowed and 1.0 in allowed
+    assert all(f * 0.1 >= floor_mm for f in allowed if f != 1.0)
+    assert [f for f in PRIOR_FACTORS if f * 0.1 >= floor_mm] == list(allowed)
+
+
+def test_an_estimate_at_the_arms_repeatability_keeps_only_itself():
+    estimated = NoiseModel(0.1, 1e-4, 0.5 * 0.03e-3 / ISO9283_RP_PER_SIGMA)
+    assert allowed_prior_factors(estimated, 0.03) == (1.0,)
+
+
+def test_a_declared_repeatability_keeps_robot_poses_from_being_taken_as_exact():
+    problem = _noisy_robot_scene("eye_in_hand", 20, 1.0).problem
+    free = calibrate(problem, SolveOptions(refine_intrinsics=False))
+    floored = calibrate(problem, SolveOptions(refine_intrinsics=False,
+                                              robot_repeatability_mm=0.1))
+    assert "cv_rms_px_prior_0" in free.noise
+    assert "cv_rms_px_prior_0" not in floored.noise
+    assert "cv_rms_px_prior_0.3" in floored.noise
+
+
+def test_a_repeatability_above_every_weaker_prior_skips_the_choice():
+    problem = _noisy_robot_scene("eye_in_hand", 20, 1.0).problem
+    res = calibrate(problem, SolveOptions(refine_intrinsics=False, robot_repeatability_mm=20.0))
+    estimated = calibrate(problem, SolveOptions(refine_intrinsics=False, robot_prior="estimated"))
+    assert res.noise["robot_prior_factor"] == 1.0
+    assert not any(k.startswith("cv_rms_px_prior_") for k in res.noise)
+    np.testing.assert_allclose(res.X, estimated.X)
+
+
+def test_robot_repeatability_may_not_be_negative():
+    with pytest.raises(ValueError, match="robot_repeatability_mm"):
+        SolveOptions(robot_repeatability_mm=-0.1)
 
 
 def test_worst_outlier_ignores_ordinary_spread_and_flags_a_gross_value():
