@@ -186,6 +186,9 @@ def _plan_table(pj: dict) -> str:
         f"{s.get('translation_mm_1sigma', float('nan')):.3f} mm, "
         f"{s.get('rotation_deg_1sigma', float('nan')):.4f} deg"
     )
+    if "candidates_feasible" in pj:
+        lines.append(f"selected from {pj['candidates_feasible']} feasible of "
+                     f"{pj['candidates_considered']} sampled candidate poses")
     return "\n".join(lines)
 
 

@@ -36,6 +36,19 @@ def test_plan_json_is_one_object_with_poses_and_predicted_sigma():
     assert out["predicted_sigma"]["translation_mm_1sigma"] > 0
 
 
+def test_plan_text_says_how_many_candidates_it_sampled_to_reach_the_feasible_minimum():
+    import re
+
+    r = run("plan", "--config", str(CONFIGS / "sim-eye-in-hand.yaml"))
+    assert r.returncode == 0, r.stderr
+    found = re.search(r"selected from (\d+) feasible of (\d+) sampled candidate poses", r.stdout)
+    plan = yaml.safe_load((CONFIGS / "sim-eye-in-hand.yaml").read_text())["plan"]
+    feasible, sampled = int(found[1]), int(found[2])
+    assert sampled > plan["n_candidates"] and sampled % plan["n_candidates"] == 0
+    assert feasible >= plan["min_feasible"] or sampled + plan["n_candidates"] > plan[
+        "max_candidates"]
+
+
 def test_plan_preview_writes_a_picture(tmp_path):
     png = tmp_path / "preview.png"
     r = run("plan", "--config", str(CONFIGS / "sim-eye-in-hand.yaml"), "--preview", str(png))
