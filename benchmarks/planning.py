@@ -76,12 +76,17 @@ from planner.candidates import (  # noqa: E402
     generate_candidates,
 )
 from planner.kinematics import fk  # noqa: E402
-from planner.plan import PlanRequest, plan_poses, predicted_sigma  # noqa: E402
+from planner.plan import (  # noqa: E402
+    Plan,
+    PlanRequest,
+    plan_poses,
+    predicted_sigma,
+    request_information,
+)
 from planner.selection import (  # noqa: E402
     d_optimal,
     information_factors,
     prior_information,
-    station_information,
 )
 from service.cell import plan_request, solve_options  # noqa: E402
 from service.config import load_config  # noqa: E402
@@ -298,14 +303,15 @@ def error_ratio(planned: dict[int, np.ndarray], baseline: dict[int, np.ndarray],
     return [(float(r), float(lo), float(hi)) for r, lo, hi in zip(ratio, low, high, strict=True)]
 
 
-def _plan_time(request: PlanRequest, repeats: int) -> float:
-    plan_poses(request)
+def _plan_time(request: PlanRequest, repeats: int) -> tuple[float, Plan]:
+    """Median time [s] of ``plan_poses`` (after one warm-up) and the plan."""
+    plan = plan_poses(request)
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         plan_poses(request)
         times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return statistics.median(times), plan
 
 
 def timing(cell: Cell, repeats: int = 5) -> tuple[float, float, int, float, int, int]:
@@ -313,14 +319,10 @@ def timing(cell: Cell, repeats: int = 5) -> tuple[float, float, int, float, int,
     selection alone, and of the config's plan (batches until ``min_feasible``);
     with the feasible and sampled counts."""
     request = dataclasses.replace(cell.request, n_poses=15, n_candidates=2000, min_feasible=0)
-    whole = _plan_time(request, repeats)
-    default = dataclasses.replace(cell.request, n_poses=15)
-    pool = candidate_pool(default)
-    default_time = _plan_time(default, repeats)
+    whole, _ = _plan_time(request, repeats)
+    default_time, default = _plan_time(dataclasses.replace(cell.request, n_poses=15), repeats)
     cands = generate_candidates(request)
-    L = information_factors(station_information(
-        cands.jacobians, request.pixel_noise_px, request.robot_rot_noise_rad,
-        request.robot_trans_noise_m))
+    L = information_factors(request_information(request, cands.jacobians))
     prior = prior_information(np.radians(request.X_guess_rot_err_deg), request.X_guess_trans_err_m,
                               np.radians(request.Y_guess_rot_err_deg), request.Y_guess_trans_err_m)
     select = []
@@ -328,8 +330,8 @@ def timing(cell: Cell, repeats: int = 5) -> tuple[float, float, int, float, int,
         t0 = time.perf_counter()
         d_optimal(L, 15, prior)
         select.append(time.perf_counter() - t0)
-    return (whole, statistics.median(select), len(cands), default_time, len(pool),
-            pool.considered)
+    return (whole, statistics.median(select), len(cands), default_time,
+            default.candidates_feasible, default.candidates_considered)
 
 
 def print_table(title: str, cells: list[Cell], trials: int, mode: str | None,

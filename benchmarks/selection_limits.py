@@ -44,14 +44,13 @@ sys.path.insert(0, str(ROOT))
 
 from benchmarks.planning import CONFIGS, SIZES, load_cell, visible_pool  # noqa: E402
 from planner.candidates import candidate_pool  # noqa: E402
-from planner.plan import PlanRequest  # noqa: E402
+from planner.plan import PlanRequest, request_information  # noqa: E402
 from planner.selection import (  # noqa: E402
     SIGMA_KEYS,
     d_optimal,
     information_factors,
     prior_information,
     sigma_from_information,
-    station_information,
 )
 
 COLUMNS = ("X deg", "X mm", "Y deg", "Y mm")
@@ -105,11 +104,6 @@ def a_optimal(F_k: np.ndarray, n: int, prior: np.ndarray,
     return picked
 
 
-def information(request: PlanRequest, jacobians) -> np.ndarray:
-    return station_information(jacobians, request.pixel_noise_px, request.robot_rot_noise_rad,
-                               request.robot_trans_noise_m)
-
-
 def limits(request: PlanRequest, n: int, trials: int) -> dict[str, np.ndarray]:
     """Median ratio to random 2N of each design's predicted 1-sigma, per column."""
     prior = prior_information(np.radians(request.X_guess_rot_err_deg), request.X_guess_trans_err_m,
@@ -118,8 +112,8 @@ def limits(request: PlanRequest, n: int, trials: int) -> dict[str, np.ndarray]:
     for trial in range(trials):
         pool = candidate_pool(dataclasses.replace(request, seed=trial))
         visible = visible_pool(request, trial)
-        F_pool, F_visible = information(request, pool.jacobians), information(request,
-                                                                              visible.jacobians)
+        F_pool = request_information(request, pool.jacobians)
+        F_visible = request_information(request, visible.jacobians)
         F_all = np.concatenate([F_pool, F_visible])
         rng = np.random.default_rng(trial)
         random2 = np.median([sigmas(F_visible[rng.choice(len(F_visible), 2 * n,

@@ -567,11 +567,7 @@ def candidate_pool(request: PlanRequest) -> CandidateSet:
     of ``benchmarks/planning.py --no-solve``).
     """
     sets = [generate_candidates(request)]
-    sampled = sets[0].considered
-    batch = 1
     while (sum(len(s) for s in sets) < request.min_feasible
-           and sampled + request.n_candidates <= request.max_candidates):
-        sets.append(generate_candidates(request, batch=batch))
-        sampled += sets[-1].considered
-        batch += 1
+           and (len(sets) + 1) * request.n_candidates <= request.max_candidates):
+        sets.append(generate_candidates(request, batch=len(sets)))
     return merge_candidates(sets)

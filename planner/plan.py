@@ -188,7 +188,9 @@ class Plan:
         }
 
 
-def _information(request: PlanRequest, jac: StationJacobians) -> Array:
+def request_information(request: PlanRequest, jac: StationJacobians) -> Array:
+    """Fisher information ``(K, 12, 12)`` of stations under the request's noise levels
+    (:func:`planner.selection.station_information`)."""
     return station_information(
         jac, request.pixel_noise_px, request.robot_rot_noise_rad, request.robot_trans_noise_m
     )
@@ -209,7 +211,7 @@ def predicted_sigma(request: PlanRequest, stations_T_base_flange: list[Array]) -
     M = T if request.setup == "eye_to_hand" else invert_batch(T)
     _, pts = target_points(request.target)
     jac = station_jacobians(request.setup, C, M, Y, pts, request.intrinsics)
-    return sigma_from_information(_information(request, jac).sum(axis=0))
+    return sigma_from_information(request_information(request, jac).sum(axis=0))
 
 
 def _check_request(request: PlanRequest) -> None:
@@ -347,7 +349,7 @@ def plan_poses(request: PlanRequest) -> Plan:
     cands = candidate_pool(request)
     if len(cands) < request.n_poses:
         raise PlanningError(_infeasible_reason(request, cands))
-    F = _information(request, cands.jacobians)
+    F = request_information(request, cands.jacobians)
     factors = information_factors(F)
     prior = prior_information(
         np.radians(request.X_guess_rot_err_deg), request.X_guess_trans_err_m,
