@@ -88,8 +88,8 @@ from planner.selection import (  # noqa: E402
     information_factors,
     prior_information,
 )
-from service.cell import plan_request, solve_options  # noqa: E402
 from service.config import load_config  # noqa: E402
+from service.run.cell import plan_request, solve_options  # noqa: E402
 from service.sim.rtde_motion import ErrorModel  # noqa: E402
 from solver.calibrate import SolveOptions, calibrate  # noqa: E402
 from solver.detection import detect_target  # noqa: E402

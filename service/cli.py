@@ -26,9 +26,9 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from service.camera.base import CameraError
     from service.config import ConfigError
     from service.dataset import DatasetError
-    from service.logreader import LogError
+    from service.log.logreader import LogError
     from service.robot.base import RobotError
-    from service.simcell import SimCellError
+    from service.run.simcell import SimCellError
     from solver.problem import CalibrationError
 
     return (UserError, ConfigError, DatasetError, CalibrationError, PlanningError, LogError,
@@ -82,7 +82,7 @@ def _repeatability(args: argparse.Namespace, ds) -> float:
 
 def cmd_solve(args: argparse.Namespace) -> int:
     from service.dataset import load_dataset
-    from service.pipeline import detect_all, prepare, result_json, solve
+    from service.run.pipeline import detect_all, prepare, result_json, solve
     from solver.calibrate import SolveOptions
 
     ds = load_dataset(args.dataset)
@@ -156,8 +156,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
     from planner.plan import plan_poses
     from planner.preview import render_preview
-    from service.cell import plan_request
     from service.config import load_config
+    from service.run.cell import plan_request
 
     cfg = load_config(args.config)
     X, Y = cfg.guesses()
@@ -195,7 +195,7 @@ def _plan_table(pj: dict) -> str:
 # --- calibrate --------------------------------------------------------------
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from service.config import config_text, load_config
-    from service.runner import RunOptions, run_calibration
+    from service.run.runner import RunOptions, run_calibration
 
     cfg = load_config(args.config)
     opts = RunOptions(
@@ -256,7 +256,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 # --- replay / export --------------------------------------------------------
 def cmd_replay(args: argparse.Namespace) -> int:
-    from service.replay import replay_run
+    from service.log.replay import replay_run
 
     rep = replay_run(args.run)
     if args.json:
@@ -271,7 +271,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from service.replay import export_run
+    from service.log.replay import export_run
 
     out = export_run(args.run, args.dataset_dir)
     print(f"wrote {out}")
@@ -280,7 +280,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 # --- serve / sim-controller -------------------------------------------------
 def cmd_serve(args: argparse.Namespace) -> int:
-    from service.api import serve
+    from service.api.app import serve
 
     return serve(args.config, host=args.host, port=args.port)
 

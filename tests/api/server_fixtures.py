@@ -17,11 +17,11 @@ import httpx
 import yaml
 from fastapi.testclient import TestClient
 
-from service.api import create_app
+from service.api.app import create_app
 from service.config import CellConfig, parse_config
-from service.events import Event
 from service.formats import transform_formats
-from service.logreader import LogError
+from service.log.logreader import LogError
+from service.run.events import Event
 
 ROOT = Path(__file__).resolve().parents[2]
 SIM_YAML = ROOT / "configs" / "sim.yaml"
@@ -192,7 +192,7 @@ def free_port() -> int:
 
 
 class LiveServer:
-    """``service.api.serve`` in its own process group on 127.0.0.1."""
+    """``service.api.app.serve`` in its own process group on 127.0.0.1."""
 
     def __init__(self, config_path: Path, env: dict[str, str] | None = None):
         self.config_path = config_path
@@ -205,7 +205,7 @@ class LiveServer:
 
     def start(self, timeout_s: float = 60.0) -> LiveServer:
         code = (
-            "import sys; from service.api import serve; "
+            "import sys; from service.api.app import serve; "
             "sys.exit(serve(sys.argv[1], host='127.0.0.1', port=int(sys.argv[2])))"
         )
         self._log = self.log_path.open("ab")

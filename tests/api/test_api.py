@@ -7,7 +7,7 @@ import threading
 import numpy as np
 import pytest
 
-from service.api import is_loopback, parse_multipart
+from service.api.app import is_loopback, parse_multipart
 
 from .server_fixtures import Cell, FakeOutcome, FakeRunner, fake_replay
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
-from service.api import serve
+from service.api.app import serve
 from service.config import parse_config
 from solver.transforms import transform_error
 
@@ -22,11 +22,11 @@ from .server_fixtures import LiveServer, sim_doc
 pytestmark = pytest.mark.slow
 
 try:
-    from service.runner import run_calibration  # noqa: F401
+    from service.run.runner import run_calibration  # noqa: F401
 
     RUNNER_MISSING = None
 except ImportError as e:
-    RUNNER_MISSING = f"service.runner.run_calibration cannot be imported yet: {e}"
+    RUNNER_MISSING = f"service.run.runner.run_calibration cannot be imported yet: {e}"
 
 needs_runner = pytest.mark.skipif(RUNNER_MISSING is not None, reason=RUNNER_MISSING or "")
 

@@ -19,7 +19,7 @@ from schemathesis.checks import (  # noqa: E402
     status_code_conformance,
 )
 
-from service.api import create_app  # noqa: E402
+from service.api.app import create_app  # noqa: E402
 
 from .server_fixtures import FakeClock, FakeRunner, fake_replay, sim_config  # noqa: E402
 

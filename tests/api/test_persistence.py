@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from service.store import Store, jsonable
+from service.api.store import Store, jsonable
 
 from .server_fixtures import Cell, FakeRunner
 

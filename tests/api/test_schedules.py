@@ -7,7 +7,7 @@ from zoneinfo import ZoneInfo
 
 import pytest
 
-from service.scheduler import next_fire_time, validate_cron
+from service.api.scheduler import next_fire_time, validate_cron
 
 from .server_fixtures import Cell, FakeRunner
 

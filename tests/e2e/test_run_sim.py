@@ -16,8 +16,8 @@ import pytest
 import yaml
 
 from service.config import load_config, parse_config
-from service.logreader import read_run
-from service.runner import RunOptions, run_calibration
+from service.log.logreader import read_run
+from service.run.runner import RunOptions, run_calibration
 from solver.transforms import transform_error
 from tests.service.sim_fixtures import free_loopback_host
 
@@ -109,7 +109,7 @@ def test_replay_of_the_run_agrees(cli_run):
 
 
 def test_replay_reports_altered_images(cli_run, tmp_path):
-    from service.recording import RunRecorder
+    from service.log.recording import RunRecorder
 
     out, _, _ = cli_run
     log = read_run(out["mcap_path"])

@@ -29,7 +29,7 @@ from typing import Any
 
 import pytest
 
-from service.simcell import sim_request
+from service.run.simcell import sim_request
 
 ROOT = Path(__file__).resolve().parents[2]
 UR_PORTS = (29999, 30001, 30002, 30003, 30004)

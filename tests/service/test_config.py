@@ -100,7 +100,7 @@ def test_speed_scale_must_be_within_0_and_1():
 
 
 def test_planning_noise_from_the_config_reaches_the_planner():
-    from service.cell import plan_request
+    from service.run.cell import plan_request
 
     data = _sim()
     data["plan"].update(pixel_noise_px=0.05, robot_rotation_noise_deg=0.02,
@@ -121,7 +121,7 @@ def test_negative_planning_noise_names_the_key():
 
 @pytest.mark.parametrize("value, expected", [("auto", "auto"), (True, True), (False, False)])
 def test_intrinsics_refinement_is_true_false_or_auto_and_reaches_the_solver(value, expected):
-    from service.cell import solve_options
+    from service.run.cell import solve_options
 
     data = _sim()
     data["solve"]["refine_intrinsics"] = value
@@ -130,7 +130,7 @@ def test_intrinsics_refinement_is_true_false_or_auto_and_reaches_the_solver(valu
 
 @pytest.mark.parametrize("value", ["auto", "estimated"])
 def test_robot_prior_choice_reaches_the_solver(value):
-    from service.cell import solve_options
+    from service.run.cell import solve_options
 
     data = _sim()
     data["solve"]["robot_prior"] = value

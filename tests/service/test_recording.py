@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from service.logreader import LogError, read_run
-from service.recording import RunRecorder
+from service.log.logreader import LogError, read_run
+from service.log.recording import RunRecorder
 from solver.problem import Detection, Intrinsics
 from solver.transforms import make_transform, rotvec_to_matrix, transform_to_pose
 
@@ -220,7 +220,7 @@ _WRITER = textwrap.dedent(
     import sys, time
     sys.path.insert(0, {root!r})
     sys.path.insert(0, {tests!r})
-    from service.recording import RunRecorder
+    from service.log.recording import RunRecorder
     from test_recording import CONFIG, _log_frames
     rec = RunRecorder({path!r}, config_text=CONFIG, software_version="0.1.0",
                       metadata={{"run_id": "killed"}})

@@ -1,4 +1,4 @@
-"""The run log: one MCAP file per run, readable in Foxglove and by :mod:`service.logreader`.
+"""The run log: one MCAP file per run, readable in Foxglove and by :mod:`service.log.logreader`.
 
 Everything a run saw goes in, as it happens: every frame (lossless PNG) with
 the robot pose and joints reported for it and what the detector found, the

@@ -35,14 +35,14 @@ from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from service.api.jobs import JobManager, NoActiveTransformError, RobotBusyError
+from service.api.metrics import CONTENT_TYPE, render_metrics
+from service.api.scheduler import Scheduler, iso, validate_cron
+from service.api.store import FINAL_STATES, Store, jsonable
 from service.config import CellConfig, ConfigError, config_text, load_config
-from service.jobs import JobManager, NoActiveTransformError, RobotBusyError
-from service.metrics import CONTENT_TYPE, render_metrics
-from service.scheduler import Scheduler, iso, validate_cron
-from service.store import FINAL_STATES, Store, jsonable
 
 try:
-    from service.runner import run_calibration
+    from service.run.runner import run_calibration
 except ImportError:
     run_calibration = None
 
@@ -231,10 +231,10 @@ def create_app(
     ----------
     config, config_text : the cell config and its YAML text (logged with every run).
     runner : ``run_calibration``-compatible callable; ``None`` imports
-        ``service.runner.run_calibration`` when a run starts.
+        ``service.run.runner.run_calibration`` when a run starts.
     clock : unix time [s] for job times, activations and schedules.
     replay : ``replay_run``-compatible callable; ``None`` imports
-        ``service.replay.replay_run`` on the first replay.
+        ``service.log.replay.replay_run`` on the first replay.
     scheduler_tick_s : how often the scheduler thread checks schedules [s]
         (wall time); ``None`` starts no thread (tests call ``app.state.scheduler.tick()``).
     """
@@ -523,7 +523,7 @@ def _formats(result: dict, name: str | None) -> dict:
 def _run_replay(replay: Callable | None, path: str | Path, shown: str | Path) -> dict:
     if replay is None:
         try:
-            from service.replay import replay_run as replay
+            from service.log.replay import replay_run as replay
         except ImportError as e:
             raise HTTPException(503, f"replay is not available in this build: {e}") from None
     try:

@@ -22,14 +22,14 @@ from planner.models import get_model
 from planner.plan import Plan, PlanningError, plan_poses
 from planner.safety import check_configuration
 from service.camera.base import Camera, CameraError, Frame, check_frame
-from service.cell import GuessErrors, envelope_of, intrinsics_of, plan_request, solve_options
 from service.config import CellConfig
-from service.events import Event, EventSink
 from service.formats import transform_formats
-from service.pipeline import prepare, result_json, solve
-from service.recording import RunRecorder
+from service.log.recording import RunRecorder
 from service.robot.base import ProtectiveStop, Robot, RobotError
-from service.simcell import FaultyCamera, SimCellError, SimController
+from service.run.cell import GuessErrors, envelope_of, intrinsics_of, plan_request, solve_options
+from service.run.events import Event, EventSink
+from service.run.pipeline import prepare, result_json, solve
+from service.run.simcell import FaultyCamera, SimCellError, SimController
 from solver.calibrate import SolveOptions
 from solver.detection import detect_target_with_reason
 from solver.problem import CalibrationError, Detection, unknown_names

@@ -1,4 +1,4 @@
-"""Read a run log written by :class:`service.recording.RunRecorder` back into arrays.
+"""Read a run log written by :class:`service.log.recording.RunRecorder` back into arrays.
 
 The file is read front to back (MCAP stream reading), so a log whose writer
 died mid-run — no summary, no footer, maybe half a chunk at the end — gives
@@ -21,7 +21,7 @@ import numpy as np
 from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from service.recording import CONFIG_ATTACHMENT, FOXGLOVE_DISTORTION, RUN_METADATA
+from service.log.recording import CONFIG_ATTACHMENT, FOXGLOVE_DISTORTION, RUN_METADATA
 from solver.problem import Detection, Intrinsics
 from solver.transforms import make_transform, matrix_from_quat
 

@@ -7,8 +7,8 @@ than exported as NaN.
 
 from __future__ import annotations
 
-from service.jobs import JobManager
-from service.store import FINAL_STATES, Store
+from service.api.jobs import JobManager
+from service.api.store import FINAL_STATES, Store
 
 CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
 

@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from service.cell import solve_options
 from service.config import ConfigError, parse_config
 from service.dataset import write_dataset
-from service.logreader import LogError, RunLog, read_run
-from service.pipeline import detect_all, prepare, result_json, solve
+from service.log.logreader import LogError, RunLog, read_run
+from service.run.cell import solve_options
+from service.run.pipeline import detect_all, prepare, result_json, solve
 from solver.problem import unknown_names
 from solver.transforms import transform_error
 

@@ -1,7 +1,7 @@
 """Calibration jobs: one robot, one job at a time, each run in a worker thread.
 
 A :class:`JobManager` starts a run through the runner callable (the contract
-of ``service.runner.run_calibration``), stores every event the run emits,
+of ``service.run.runner.run_calibration``), stores every event the run emits,
 keeps the job's progress, and on the run's end records its state and result,
 activates an accepted calibration (``api.auto_activate``), and for a
 ``verify`` run judges the drift of the active transform against the
@@ -21,8 +21,8 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
+from service.api.store import ACTIVE_STATES, Store, jsonable
 from service.config import CellConfig
-from service.store import ACTIVE_STATES, Store, jsonable
 
 log = logging.getLogger("handeye.jobs")
 
@@ -44,14 +44,14 @@ class NoActiveTransformError(RuntimeError):
 
 
 def _default_runner() -> Runner:
-    from service.runner import run_calibration
+    from service.run.runner import run_calibration
 
     return run_calibration
 
 
 def _run_options(**fields: Any) -> Any:
     try:
-        from service.runner import RunOptions
+        from service.run.runner import RunOptions
     except ImportError:
         return SimpleNamespace(**fields)
     return RunOptions(**fields)
@@ -79,7 +79,7 @@ class JobManager:
     config, config_text : the cell and its YAML text, handed to every run.
     store : where jobs, events and activations live.
     runner : ``run_calibration``-compatible callable, or ``None`` to import it
-        from ``service.runner`` at each run.
+        from ``service.run.runner`` at each run.
     clock : unix time [s].
     """
 

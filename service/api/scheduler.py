@@ -21,8 +21,8 @@ from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 from croniter import croniter
 
-from service.jobs import JobManager, NoActiveTransformError, RobotBusyError
-from service.store import Store
+from service.api.jobs import JobManager, NoActiveTransformError, RobotBusyError
+from service.api.store import Store
 
 log = logging.getLogger("handeye.scheduler")
 
