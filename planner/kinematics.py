@@ -221,7 +221,7 @@ def singularity_measures(model: URModel, q: ArrayLike) -> SingularityMeasures:
         wrist=abs(math.sin(q[4])),
         shoulder_m=abs(_arm_plane_reach(model, q)),
         elbow=abs(math.sin(q[2])),
-        manipulability=float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0))),
+        manipulability=float(np.prod(np.linalg.svd(J, compute_uv=False))),
     )
 
 
