@@ -170,8 +170,22 @@ class AcceptanceConfig(_Strict):
     min_samples: int = Field(8, ge=3)
 
 
+class LiveViewConfig(_Strict):
+    """Foxglove's WebSocket server during a run (``ws://host:port``).
+
+    It has no authentication: keep it on loopback unless the cell network is
+    trusted. A port that is taken only costs the live view (a warning), never
+    the run.
+    """
+
+    enabled: bool = True
+    host: str = "127.0.0.1"
+    port: int = Field(8765, ge=0, le=65535)
+
+
 class OutputConfig(_Strict):
     dir: str = "runs"
+    live: LiveViewConfig = Field(default_factory=LiveViewConfig)
 
 
 class VerifyConfig(_Strict):

@@ -244,6 +244,24 @@ def _array(value: Any, dtype: type, shape: tuple[int, ...] | None = None) -> np.
     return a.reshape(shape) if shape is not None else a
 
 
+def _points(value: Any, axes: str) -> np.ndarray | None:
+    """(N, len(axes)) from ``[{x, y, ...}]`` (logs since the Foxglove-parseable
+    schemas) or from nested lists (older logs)."""
+    if value is None:
+        return None
+    if value and isinstance(value[0], dict):
+        value = [[p[a] for a in axes] for p in value]
+    return _array(value, float, (-1, len(axes)))
+
+
+def json_time_ns(doc: dict) -> int | None:
+    """A JSON message's time [ns]: its ``stamp {sec, nsec}``, or an older log's ``t_ns``."""
+    stamp = doc.get("stamp")
+    if isinstance(stamp, dict):
+        return int(stamp["sec"]) * 1_000_000_000 + int(stamp["nsec"])
+    return None if doc.get("t_ns") is None else int(doc["t_ns"])
+
+
 class _Collector:
     def __init__(self, path: Path):
         self.path = path
@@ -288,7 +306,10 @@ class _Collector:
         elif topic == "/handeye/samples":
             self.samples.append(self._json(channel, msg.data))
         elif topic == "/handeye/events":
-            self.events.append(self._json(channel, msg.data))
+            event = self._json(channel, msg.data)
+            event.setdefault("data", None)
+            event["t_ns"] = json_time_ns(event)
+            self.events.append(event)
         elif topic == "/handeye/result":
             self.result = self._json(channel, msg.data)
 
@@ -307,7 +328,7 @@ class _Collector:
             self.footer = True
 
     def sample(self, doc: dict) -> LoggedSample:
-        t_ns = int(doc["t_ns"])
+        t_ns = json_time_ns(doc)
         queue = self.images.get(t_ns)
         image = None
         if queue:
@@ -319,10 +340,10 @@ class _Collector:
             image=image,
             T_base_flange=np.asarray(doc["T_base_flange"], dtype=float).reshape(4, 4),
             joints=_array(doc.get("joints"), float),
-            corners_px=_array(doc.get("corners_px"), float, (-1, 2)),
+            corners_px=_points(doc.get("corners_px"), "xy"),
             ids=_array(doc.get("ids"), int),
             reason=doc.get("reason"),
-            points_target_m=_array(doc.get("points_target_m"), float, (-1, 3)),
+            points_target_m=_points(doc.get("points_target_m"), "xyz"),
         )
 
 

@@ -16,8 +16,10 @@ topic                schema                     content
 /robot/joint_states  foxglove.JointStates       UR joint angles [rad] (when known)
 /tf                  foxglove.FrameTransforms   ``base``→``flange`` (reported) per frame;
                                                 estimated frames via ``log_transforms``
+/camera/annotations  foxglove.ImageAnnotations  per frame: detected corners, the rejection
+                                                reason; after the solve the reprojected ones
 /events              foxglove.Log               operator events (Foxglove log panel)
-/handeye/events      handeye.Event (JSON)       ``{kind, message, level, data, t_ns}``
+/handeye/events      handeye.Event (JSON)       ``{kind, message, level, data, stamp}``
 /handeye/samples     handeye.Sample (JSON)      per frame: poses, joints, detection, reason
 /handeye/result      handeye.Result (JSON)      the result JSON
 ==================== ========================== ==========================================
@@ -25,7 +27,12 @@ topic                schema                     content
 Plus metadata record ``handeye.run`` (``software_version``, ``config_yaml``
 and the caller's keys) and attachment ``config.yaml`` (the config verbatim).
 Times are host-clock nanoseconds (``time.time_ns()``); a frame's messages all
-carry its capture time ``t_ns`` as log time and header stamp.
+carry its capture time as log time and header stamp. In the JSON messages a
+time is ``stamp: {sec, nsec}`` (an integer nanosecond count above 2^53 would
+lose precision in every JavaScript reader), absent values are omitted rather
+than null, and points are objects (``{x, y}``), so that Foxglove's JSON-schema
+parser accepts every channel. ``docs/foxglove-layout.json`` opens a run with
+the image and its annotations, the 3D scene, the joint plot and the events.
 """
 
 from __future__ import annotations
@@ -34,6 +41,7 @@ import json
 import math
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -44,20 +52,27 @@ from foxglove.channels import (
     CameraCalibrationChannel,
     CompressedImageChannel,
     FrameTransformsChannel,
+    ImageAnnotationsChannel,
     JointStatesChannel,
     LogChannel,
 )
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from foxglove.messages import (
     CameraCalibration,
+    Color,
     CompressedImage,
     FrameTransform,
     FrameTransforms,
+    ImageAnnotations,
     JointState,
     JointStates,
     Log,
     LogLevel,
+    Point2,
+    PointsAnnotation,
+    PointsAnnotationType,
     Quaternion,
+    TextAnnotation,
     Timestamp,
     Vector3,
 )
@@ -87,62 +102,143 @@ _LEVELS = {
     "critical": LogLevel.Fatal,
 }
 
-_MATRIX4 = {
-    "type": "array", "minItems": 4, "maxItems": 4,
-    "items": {"type": "array", "minItems": 4, "maxItems": 4, "items": {"type": "number"}},
-}
-_NULLABLE_POINTS = {
-    "type": ["array", "null"],
-    "items": {"type": "array", "items": {"type": "number"}},
+def _number_array(n: int | None = None, description: str = "") -> dict[str, Any]:
+    schema: dict[str, Any] = {"type": "array", "items": {"type": "number"}}
+    if n is not None:
+        schema.update(minItems=n, maxItems=n)
+    if description:
+        schema["description"] = description
+    return schema
+
+
+def _points(axes: str, unit: str, description: str) -> dict[str, Any]:
+    return {
+        "type": "array",
+        "description": f"{description}, one object per point [{unit}]",
+        "items": {
+            "type": "object",
+            "properties": {a: {"type": "number", "description": f"{a} [{unit}]"} for a in axes},
+            "required": list(axes),
+        },
+    }
+
+
+# Every schema here obeys Foxglove's JSON-schema parser (the rules are spelled
+# out in :func:`service.log.foxglove_rules.schema_problems`): objects always
+# list ``properties``, each field has one ``type`` (never a union with
+# ``null``: absent values are omitted), arrays hold numbers, strings,
+# booleans or objects (never arrays), and integer times are split into
+# seconds and nanoseconds so no JavaScript reader loses precision.
+STAMP_SCHEMA: dict[str, Any] = {
+    "type": "object",
+    "description": "capture time on the host clock, as foxglove.Time",
+    "properties": {
+        "sec": {"type": "integer", "description": "whole seconds since the Unix epoch [s]"},
+        "nsec": {"type": "integer", "description": "nanoseconds within the second [ns]"},
+    },
+    "required": ["sec", "nsec"],
 }
 SAMPLE_SCHEMA: dict[str, Any] = {
     "title": "handeye.Sample",
-    "description": "One frame of a run: the robot pose reported for it and what was detected.",
+    "description": (
+        "One frame of a run: the robot pose reported for it and what was detected. "
+        "Absent values (no joints, no detection, a usable frame's reason) are omitted."
+    ),
     "type": "object",
     "properties": {
         "index": {"type": "integer", "description": "station / frame index in the run"},
-        "t_ns": {"type": "integer", "description": "capture time [ns, host clock]"},
-        "tcp_pose": {
-            "type": "array", "items": {"type": "number"}, "minItems": 6, "maxItems": 6,
-            "description": "reported flange pose as UR [x, y, z, rx, ry, rz] [m, rad]",
+        "stamp": STAMP_SCHEMA,
+        "tcp_pose": _number_array(
+            6, "reported flange pose as UR [x, y, z, rx, ry, rz] [m, rad]"
+        ),
+        "T_base_flange": _number_array(
+            16, "reported flange pose T_base_flange, 4x4 row-major [m]"
+        ),
+        "joints": _number_array(None, "joint angles [rad]"),
+        "corners_px": _points("xy", "px", "detected image points"),
+        "ids": {
+            "type": "array", "items": {"type": "integer"},
+            "description": "feature ids of the detected points (ChArUco / AprilTag corners)",
         },
-        "T_base_flange": {**_MATRIX4, "description": "reported flange pose (4x4) [m]"},
-        "joints": {
-            "type": ["array", "null"], "items": {"type": "number"},
-            "description": "joint angles [rad]",
-        },
-        "corners_px": {**_NULLABLE_POINTS, "description": "detected image points (N, 2) [px]"},
-        "ids": {"type": ["array", "null"], "items": {"type": "integer"}},
-        "points_target_m": {
-            **_NULLABLE_POINTS, "description": "matching target-frame points (N, 3) [m]",
-        },
-        "reason": {
-            "type": ["string", "null"],
-            "description": "why the frame is unusable (null when usable)",
-        },
-        "image_format": {"type": "string"},
-        "width": {"type": "integer"},
-        "height": {"type": "integer"},
+        "points_target_m": _points("xyz", "m", "matching target-frame points"),
+        "reason": {"type": "string", "description": "why the frame is unusable"},
+        "image_format": {"type": "string", "description": "encoding of /camera/image"},
+        "width": {"type": "integer", "description": "image width [px]"},
+        "height": {"type": "integer", "description": "image height [px]"},
     },
-    "required": ["index", "t_ns", "T_base_flange"],
+    "required": ["index", "stamp", "T_base_flange"],
 }
 EVENT_SCHEMA: dict[str, Any] = {
     "title": "handeye.Event",
     "description": "An operator-visible event of a run.",
     "type": "object",
     "properties": {
-        "kind": {"type": "string"},
-        "message": {"type": "string"},
-        "level": {"type": "string"},
-        "data": {"type": ["object", "null"]},
-        "t_ns": {"type": "integer"},
+        "kind": {"type": "string", "description": "machine-readable event kind"},
+        "message": {"type": "string", "description": "the operator's text"},
+        "level": {"type": "string", "description": "debug, info, warning, error or fatal"},
+        "data": {
+            "type": "object", "properties": {},
+            "description": "the event's details (keys depend on kind; omitted when none)",
+        },
+        "stamp": STAMP_SCHEMA,
     },
-    "required": ["kind", "message"],
+    "required": ["kind", "message", "stamp"],
 }
 RESULT_SCHEMA: dict[str, Any] = {
     "title": "handeye.Result",
-    "description": "The result JSON of the run (see the dataset-format spec).",
+    "description": (
+        "The result JSON of the run (docs/dataset-format.md). The 4x4 matrices "
+        "(T_base_camera, T_flange_target, ...) ride along as row-major nested lists; "
+        "Foxglove's parser has no nested arrays, so they are left out of this schema "
+        "and their UR poses stand in for them."
+    ),
     "type": "object",
+    "properties": {
+        "setup": {"type": "string", "description": "eye_to_hand or eye_in_hand"},
+        **{
+            f"{name}_ur_pose": _number_array(6, f"{name} as UR [x, y, z, rx, ry, rz] [m, rad]")
+            for name in ("T_base_camera", "T_flange_target", "T_flange_camera", "T_base_target")
+        },
+        "samples_used": {"type": "array", "items": {"type": "integer"}},
+        "samples_rejected": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "properties": {"index": {"type": "integer"}, "reason": {"type": "string"}},
+            },
+        },
+        "residuals": {
+            "type": "object",
+            "properties": {
+                "reprojection_rms_px": {"type": "number", "description": "[px]"},
+                "rotation_rms_deg": {"type": "number", "description": "[deg]"},
+                "translation_rms_mm": {"type": "number", "description": "[mm]"},
+            },
+        },
+        "uncertainty": {
+            "type": "object",
+            "properties": {
+                "rotation_deg_1sigma": {"type": "number", "description": "camera mount [deg]"},
+                "translation_mm_1sigma": {"type": "number", "description": "camera mount [mm]"},
+                "target_rotation_deg_1sigma": {"type": "number", "description": "[deg]"},
+                "target_translation_mm_1sigma": {"type": "number", "description": "[mm]"},
+            },
+        },
+        "per_sample": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "properties": {
+                    "index": {"type": "integer"},
+                    "reprojection_rms_px": {"type": "number", "description": "[px]"},
+                    "rotation_deg": {"type": "number", "description": "[deg]"},
+                    "translation_mm": {"type": "number", "description": "[mm]"},
+                },
+            },
+        },
+        "method": {"type": "string"},
+        "accepted": {"type": "boolean", "description": "whether the acceptance limits held"},
+    },
 }
 
 
@@ -170,6 +266,21 @@ def _stamp(t_ns: int) -> Timestamp:
     return Timestamp(int(t_ns) // 1_000_000_000, int(t_ns) % 1_000_000_000)
 
 
+def json_stamp(t_ns: int) -> dict[str, int]:
+    """``{"sec", "nsec"}`` of a host-clock time [ns]: exact in every JSON reader."""
+    return {"sec": int(t_ns) // 1_000_000_000, "nsec": int(t_ns) % 1_000_000_000}
+
+
+def _points_json(points: np.ndarray, axes: str) -> list[dict[str, float]]:
+    a = np.asarray(points, dtype=float).reshape(-1, len(axes))
+    return [{k: float(v) for k, v in zip(axes, row, strict=True)} for row in a]
+
+
+def _present(doc: dict[str, Any]) -> dict[str, Any]:
+    """``doc`` without its absent (None) values: the schemas have no null."""
+    return {k: v for k, v in doc.items() if v is not None}
+
+
 def _frame_transform(parent: str, child: str, T: np.ndarray, t_ns: int) -> FrameTransform:
     T = np.asarray(T, dtype=float)
     w, x, y, z = quat_from_matrix(T[:3, :3])
@@ -191,6 +302,79 @@ def encode_png(image: np.ndarray) -> bytes:
     if not ok:
         raise ValueError(f"could not PNG-encode an image of shape {image.shape}")
     return buf.tobytes()
+
+
+DETECTED_RGBA = (0.1, 0.9, 0.2, 1.0)
+REPROJECTED_RGBA = (1.0, 0.2, 0.8, 1.0)
+REJECTED_RGBA = (1.0, 0.25, 0.2, 1.0)
+
+
+@dataclass
+class FrameReprojection:
+    """One logged frame's corners as the solve predicts them.
+
+    Attributes
+    ----------
+    t_ns : the frame's capture time [ns, host clock] (its image's stamp).
+    detection : the detected features, or None.
+    reprojected_px : (N, 2) the detected features' target points projected
+        through the solved transforms and the robot pose [px], or None.
+    reason : why the solve did not use the frame, or None.
+    """
+
+    t_ns: int
+    detection: Detection | None
+    reprojected_px: np.ndarray | None
+    reason: str | None = None
+
+
+def _color(rgba: tuple[float, float, float, float]) -> Color:
+    return Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
+
+
+def _point_marks(t_ns: int, points: np.ndarray, rgba: tuple, thickness: float) -> PointsAnnotation:
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    return PointsAnnotation(
+        timestamp=_stamp(t_ns), type=PointsAnnotationType.Points,
+        points=[Point2(x=float(u), y=float(v)) for u, v in pts],
+        outline_color=_color(rgba), thickness=thickness,
+    )
+
+
+def frame_annotations(
+    t_ns: int,
+    detection: Detection | None,
+    reprojected_px: np.ndarray | None,
+    reason: str | None,
+) -> ImageAnnotations:
+    """``foxglove.ImageAnnotations`` for one frame.
+
+    Detected corners as green points, reprojected ones (after the solve) as
+    magenta points with a line from each detected corner to its prediction,
+    and the rejection reason, when there is one, as red text at the top left.
+    Pixel coordinates are those of the logged image [px].
+    """
+    points: list[PointsAnnotation] = []
+    if detection is not None and len(detection.corners_px):
+        points.append(_point_marks(t_ns, detection.corners_px, DETECTED_RGBA, 4.0))
+        if reprojected_px is not None:
+            det = np.asarray(detection.corners_px, dtype=float).reshape(-1, 2)
+            rep = np.asarray(reprojected_px, dtype=float).reshape(-1, 2)
+            points.append(_point_marks(t_ns, rep, REPROJECTED_RGBA, 3.0))
+            pairs = np.stack([det, rep], axis=1).reshape(-1, 2)
+            points.append(PointsAnnotation(
+                timestamp=_stamp(t_ns), type=PointsAnnotationType.LineList,
+                points=[Point2(x=float(u), y=float(v)) for u, v in pairs],
+                outline_color=_color(REPROJECTED_RGBA), thickness=1.0,
+            ))
+    texts = []
+    if reason:
+        texts.append(TextAnnotation(
+            timestamp=_stamp(t_ns), position=Point2(x=10.0, y=30.0), text=str(reason),
+            font_size=24.0, text_color=_color(REJECTED_RGBA),
+            background_color=_color((0.0, 0.0, 0.0, 0.6)),
+        ))
+    return ImageAnnotations(points=points, texts=texts)
 
 
 class RunRecorder:
@@ -240,6 +424,8 @@ class RunRecorder:
         self._joints = JointStatesChannel("/robot/joint_states", context=ctx)
         self._tf = FrameTransformsChannel("/tf", context=ctx)
         self._log = LogChannel("/events", context=ctx)
+        self._annotations = ImageAnnotationsChannel("/camera/annotations", context=ctx)
+        self._servers: list[foxglove.WebSocketServer] = []
         self._events = foxglove.Channel("/handeye/events", schema=EVENT_SCHEMA, context=ctx)
         self._samples = foxglove.Channel("/handeye/samples", schema=SAMPLE_SCHEMA, context=ctx)
         self._result = foxglove.Channel("/handeye/result", schema=RESULT_SCHEMA, context=ctx)
@@ -277,7 +463,8 @@ class RunRecorder:
             )
             self._json(
                 self._events,
-                {"kind": kind, "message": message, "level": key, "data": data, "t_ns": t},
+                _present({"kind": kind, "message": message, "level": key, "data": data or None,
+                          "stamp": json_stamp(t)}),
                 t,
             )
             self._writer.flush()
@@ -313,20 +500,23 @@ class RunRecorder:
         h, w = image.shape[:2]
         K = np.asarray(intrinsics.K, dtype=float)
         P = np.hstack([K, np.zeros((3, 1))])
-        sample = {
+        sample = _present({
             "index": int(index),
-            "t_ns": t,
+            "stamp": json_stamp(t),
             "tcp_pose": transform_to_pose(T_bf),
-            "T_base_flange": T_bf,
-            "joints": None if joints is None else np.asarray(joints, dtype=float),
-            "corners_px": None if detection is None else detection.corners_px,
-            "ids": None if detection is None else detection.ids,
-            "points_target_m": None if detection is None else detection.points_target_m,
+            "T_base_flange": T_bf.ravel(),
+            "joints": None if joints is None else np.asarray(joints, dtype=float).ravel(),
+            "corners_px": None if detection is None else _points_json(detection.corners_px, "xy"),
+            "ids": None if detection is None or detection.ids is None else detection.ids,
+            "points_target_m": (
+                None if detection is None else _points_json(detection.points_target_m, "xyz")
+            ),
             "reason": reason,
             "image_format": "png",
             "width": int(w),
             "height": int(h),
-        }
+        })
+        annotations = frame_annotations(t, detection, None, reason)
         with self._lock:
             self._check_open()
             self._image.log(
@@ -362,8 +552,35 @@ class RunRecorder:
                 FrameTransforms(transforms=[_frame_transform("base", "flange", T_bf, t)]),
                 log_time=t,
             )
+            self._annotations.log(annotations, log_time=t)
             self._json(self._samples, sample, t)
             self._writer.flush()
+
+    def log_reprojections(self, frames: list[FrameReprojection]) -> None:
+        """After the solve: each frame's detected and reprojected corners on
+        ``/camera/annotations``, stamped with the frame's capture time so
+        Foxglove's image panel overlays them on that image (the later message
+        of a stamp replaces the capture-time one)."""
+        with self._lock:
+            self._check_open()
+            for f in frames:
+                msg = frame_annotations(f.t_ns, f.detection, f.reprojected_px, f.reason)
+                self._annotations.log(msg, log_time=int(f.t_ns))
+            self._writer.flush()
+
+    def serve_live(self, host: str = "127.0.0.1", port: int = 8765) -> foxglove.WebSocketServer:
+        """Publish this run's channels live over Foxglove's WebSocket protocol.
+
+        Foxglove (app or Studio) connects to ``ws://host:port`` and shows the
+        run as it happens: the same topics as the file. ``port=0`` picks a
+        free port (read it from the returned server's ``port``). The server
+        stops when the recorder closes. Loopback by default: it has no
+        authentication, so bind it elsewhere only on a trusted cell network.
+        """
+        server = foxglove.start_server(host=host, port=port, context=self.context,
+                                       name="handeye")
+        self._servers.append(server)
+        return server
 
     def log_transforms(
         self, transforms: dict[tuple[str, str], np.ndarray], t_ns: int | None = None
@@ -392,6 +609,9 @@ class RunRecorder:
             if self._closed:
                 return
             self._closed = True
+            for server in self._servers:
+                server.stop()
+            self._servers.clear()
             self._writer.close()
 
     def __enter__(self) -> RunRecorder:

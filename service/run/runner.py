@@ -24,7 +24,7 @@ from planner.safety import check_configuration
 from service.camera.base import Camera, CameraError, Frame, check_frame
 from service.config import CellConfig
 from service.formats import transform_formats
-from service.log.recording import RunRecorder
+from service.log.recording import FrameReprojection, RunRecorder
 from service.robot.base import ProtectiveStop, Robot, RobotError
 from service.run.cell import GuessErrors, envelope_of, intrinsics_of, plan_request, solve_options
 from service.run.events import Event, EventSink
@@ -32,7 +32,9 @@ from service.run.pipeline import prepare, result_json, solve
 from service.run.simcell import FaultyCamera, SimCellError, SimController
 from solver.calibrate import SolveOptions
 from solver.detection import detect_target_with_reason
-from solver.problem import CalibrationError, Detection, unknown_names
+from solver.problem import CalibrationError, Detection, mount_motion, unknown_names
+from solver.projection import project_points
+from solver.quality import predicted_camera_target
 from solver.targets import target_points
 from solver.transforms import (
     Array,
@@ -83,6 +85,7 @@ class _Captured:
     joints: list[Array] = field(default_factory=list)
     detections: list[tuple[Detection | None, str]] = field(default_factory=list)
     labels: list[str] = field(default_factory=list)
+    t_ns: list[int | None] = field(default_factory=list)
 
 
 def _make_robot(config: CellConfig, sim: SimController | None) -> Robot:
@@ -270,6 +273,7 @@ class _Run:
         self.captured.joints.append(q)
         self.captured.detections.append((det, reason if det is None else ""))
         self.captured.labels.append(label)
+        self.captured.t_ns.append(None if frame is None else frame.t_ns)
         if det is None:
             self.emit("detection", f"{label}: skipped ({reason})", level="warning",
                       sample=index, found=False, reason=reason)
@@ -364,6 +368,7 @@ class _Run:
 
     def plan(self, X: Array, Y: Array, n_poses: int | None) -> Plan:
         self.set_step("plan", "planning calibration poses")
+        self.recorder.log_transforms(self._estimated_frames(X, Y))
         req = plan_request(self.config, X, Y, n_poses=n_poses,
                            speed_scale=self.options.speed_scale, q_home=self.q_home,
                            guess_errors=self.guess_errors)
@@ -426,6 +431,7 @@ class _Run:
                 f"{y_name}_rotation_deg": ey[0], f"{y_name}_translation_mm": ey[1],
             }
         self.recorder.log_transforms(self._estimated_frames(res.X, res.Y))
+        self.recorder.log_reprojections(self._reprojections(res))
         self.emit("residuals", f"reprojection RMS {out['residuals']['reprojection_rms_px']:.3f} px,"
                   f" camera 1-sigma {out['uncertainty']['translation_mm_1sigma']:.3f} mm / "
                   f"{out['uncertainty']['rotation_deg_1sigma']:.4f} deg",
@@ -433,9 +439,30 @@ class _Run:
         return out
 
     def _estimated_frames(self, X: Array, Y: Array) -> dict:
+        """The camera and target frames for ``/tf``, under the names the images
+        (``frame_id`` ``camera``) and the detections use, so Foxglove's 3D
+        panel places the camera; logged from the bootstrap and after the solve."""
         if self.config.setup == "eye_to_hand":
-            return {("base", "camera_estimated"): X, ("flange", "target_estimated"): Y}
-        return {("flange", "camera_estimated"): X, ("base", "target_estimated"): Y}
+            return {("base", "camera"): X, ("flange", "target"): Y}
+        return {("flange", "camera"): X, ("base", "target"): Y}
+
+    def _reprojections(self, res) -> list[FrameReprojection]:
+        """Each logged frame's corners as the solution predicts them through the
+        reported robot pose (what the per-sample reprojection RMS measures)."""
+        c = self.captured
+        rejected = {r.index: r.reason for r in res.samples_rejected}
+        out = []
+        for i, (t_ns, T, (det, _)) in enumerate(
+            zip(c.t_ns, c.T_base_flange, c.detections, strict=True)
+        ):
+            if t_ns is None:
+                continue
+            rep = None
+            if det is not None:
+                C = predicted_camera_target(res.X, res.Y, mount_motion(self.config.setup, T))
+                rep = project_points(det.points_target_m, C, res.intrinsics)
+            out.append(FrameReprojection(t_ns, det, rep, rejected.get(i)))
+        return out
 
     def verify_drift(self, out: dict) -> None:
         ref = self.options.reference
@@ -448,6 +475,19 @@ class _Run:
                         "exceeded": dt > v.drift_threshold_mm or dr > v.drift_threshold_deg}
         self.emit("residuals", f"drift of the active transform: {dt:.3f} mm, {dr:.4f} deg",
                   drift=out["drift"])
+
+    def _start_live_view(self) -> None:
+        live = self.config.output.live
+        if not live.enabled:
+            return
+        try:
+            server = self.recorder.serve_live(live.host, live.port)
+        except Exception as e:  # a taken port costs the live view, not the run
+            self.emit("log", f"live view not started on {live.host}:{live.port}: {e}",
+                      level="warning")
+            return
+        url = f"ws://{live.host}:{server.port}"
+        self.emit("live_view", f"live view for Foxglove at {url}", url=url)
 
     # --- the whole run ------------------------------------------------------
     def run(self) -> RunOutcome:
@@ -462,6 +502,7 @@ class _Run:
                       "robot_model": self.config.robot.model},
         )
         plan_json = None
+        self._start_live_view()
         try:
             self.connect()
             if opts.mode == "dry_run":

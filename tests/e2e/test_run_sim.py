@@ -100,6 +100,48 @@ def test_mcap_log_holds_every_captured_frame_and_the_result(cli_run):
     assert "setup: eye_to_hand" in log.config_text
 
 
+def test_run_log_places_the_camera_in_tf_under_the_images_frame_name(cli_run):
+    out, _, _ = cli_run
+    log = read_run(out["mcap_path"])
+    cams = [t for t in log.transforms if (t["parent"], t["child"]) == ("base", "camera")]
+    assert len(cams) == 2  # from the bootstrap, and the solved one at the end
+    np.testing.assert_allclose(cams[-1]["T"], out["T_base_camera"], atol=1e-9)
+    assert any((t["parent"], t["child"]) == ("flange", "target") for t in log.transforms)
+
+
+def test_run_log_annotates_every_frame_and_reprojects_the_used_ones(cli_run):
+    from mcap.reader import make_reader
+
+    out, _, _ = cli_run
+    per_stamp: dict[int, int] = {}
+    with open(out["mcap_path"], "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages():
+            if channel.topic == "/camera/annotations":
+                per_stamp[message.log_time] = per_stamp.get(message.log_time, 0) + 1
+    log = read_run(out["mcap_path"])
+    assert set(per_stamp) == {s.t_ns for s in log.samples}
+    assert sum(n == 2 for n in per_stamp.values()) >= len(out["samples_used"])
+
+
+def test_run_log_json_channels_obey_foxglove_schema_rules(cli_run):
+    from mcap.reader import make_reader
+
+    from service.log.foxglove_rules import schema_problems, unsafe_integers
+
+    out, _, _ = cli_run
+    with open(out["mcap_path"], "rb") as f:
+        reader = make_reader(f)
+        for s in reader.get_summary().schemas.values():
+            if s.encoding == "jsonschema":
+                assert schema_problems(json.loads(s.data), s.name) == []
+        for _, channel, message in reader.iter_messages():
+            if channel.message_encoding == "json":
+                doc = json.loads(message.data)
+                assert unsafe_integers(doc) == [], channel.topic
+                if channel.topic != "/handeye/result":  # the result JSON is the solve's own
+                    assert None not in doc.values(), channel.topic
+
+
 def test_replay_of_the_run_agrees(cli_run):
     out, _, _ = cli_run
     r = subprocess.run([sys.executable, "-m", "service.cli", "replay", out["mcap_path"], "--json"],

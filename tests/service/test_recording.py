@@ -140,6 +140,7 @@ def test_run_log_opens_with_the_mcap_reader_with_foxglove_schemas(run_file):
     assert schema_of == {
         "/camera/image": "foxglove.CompressedImage",
         "/camera/calibration": "foxglove.CameraCalibration",
+        "/camera/annotations": "foxglove.ImageAnnotations",
         "/robot/joint_states": "foxglove.JointStates",
         "/tf": "foxglove.FrameTransforms",
         "/events": "foxglove.Log",
