@@ -178,7 +178,8 @@ async def _subscribe(port: int, topics: set[str], publish, want: int) -> dict[st
     """A Foxglove WebSocket protocol client: subscribe to ``topics``, decode what arrives."""
     got: dict[str, list[dict]] = {t: [] for t in topics}
     url = f"ws://127.0.0.1:{port}"
-    async with websockets.connect(url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"]) as ws:
+    protocols = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+    async with websockets.connect(url, subprotocols=protocols) as ws:
         channels: dict[int, dict] = {}
         while not topics <= {c["topic"] for c in channels.values()}:
             msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
