@@ -21,6 +21,41 @@ BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
 PY = BIN / "python"
 
 
+# Debian packages the tests drive for real, by the command each provides.
+SYSTEM_COMMANDS = {
+    "chromium": "chromium",  # the dashboard and the report in a real browser
+    "chromedriver": "chromium-driver",
+}
+
+
+def ensure_system_packages() -> None:
+    """apt-get install the Debian packages whose commands are missing (as root).
+
+    Where that cannot be done (not root, no apt-get, no network) it says so; under
+    CI (``CI=true``) that is an error, since the tests that need them then fail.
+    """
+    import shutil
+
+    missing = sorted({pkg for cmd, pkg in SYSTEM_COMMANDS.items() if shutil.which(cmd) is None})
+    if not missing:
+        return
+    ci = os.environ.get("CI", "").lower() in ("1", "true", "yes")
+    can = shutil.which("apt-get") is not None and hasattr(os, "geteuid") and os.geteuid() == 0
+    if not can:
+        print(f"missing Debian packages {' '.join(missing)} (install them as root with "
+              "apt-get); the tests that need them " + ("fail" if ci else "skip"), flush=True)
+        if ci:
+            raise SystemExit(2)
+        return
+    print(f"installing Debian packages: {' '.join(missing)}", flush=True)
+    env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
+    subprocess.call(["apt-get", "update", "-qq"], env=env)
+    rc = subprocess.call(["apt-get", "install", "-y", "-qq", "--no-install-recommends", *missing],
+                         env=env)
+    if rc != 0 and ci:
+        raise SystemExit(f"apt-get install {' '.join(missing)} failed ({rc})")
+
+
 def _stamp() -> str:
     return hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()[:16]
 
@@ -49,6 +84,7 @@ def main(argv: list[str]) -> int:
         )
     if task == "test":
         ensure_env()
+        ensure_system_packages()
         lint = subprocess.call([str(PY), "-m", "ruff", "check", str(ROOT)])
         tests = subprocess.call([str(PY), "-m", "pytest", "-q", *rest], cwd=ROOT)
         return tests or lint

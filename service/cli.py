@@ -27,12 +27,13 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from service.config import ConfigError
     from service.dataset import DatasetError
     from service.log.logreader import LogError
+    from service.log.report import ReportError
     from service.robot.base import RobotError
     from service.run.simcell import SimCellError
     from solver.problem import CalibrationError
 
     return (UserError, ConfigError, DatasetError, CalibrationError, PlanningError, LogError,
-            RobotError, CameraError, SimCellError, FileNotFoundError)
+            ReportError, RobotError, CameraError, SimCellError, FileNotFoundError)
 
 
 def _dump(obj: dict) -> str:
@@ -278,6 +279,26 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    from service.log.logreader import read_run
+    from service.log.report import write_report
+
+    previous = None
+    if args.previous:
+        prev = Path(args.previous)
+        if prev.suffix == ".mcap":
+            previous = read_run(prev).result
+        else:
+            try:
+                previous = json.loads(prev.read_text())
+            except (OSError, ValueError) as e:
+                raise UserError(f"{prev}: not a result JSON ({e})") from None
+    for path in write_report(args.run, args.out, previous=previous,
+                             replay=not args.no_replay, pdf=args.pdf):
+        print(f"wrote {path}")
+    return 0
+
+
 # --- serve / sim-controller -------------------------------------------------
 def cmd_serve(args: argparse.Namespace) -> int:
     from service.api.app import serve
@@ -348,6 +369,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("run", help="run log (.mcap)")
     s.add_argument("dataset_dir", help="folder to write")
     s.set_defaults(func=cmd_export)
+
+    s = sub.add_parser("report", help="write a run's calibration report (HTML, --pdf)")
+    s.add_argument("run", help="run log (.mcap)")
+    s.add_argument("-o", "--out", required=True, help="report file (.html; .pdf implies --pdf)")
+    s.add_argument("--pdf", action="store_true", help="also print it to PDF (needs Chromium)")
+    s.add_argument("--previous", help="previous calibration (.mcap or result .json) to compare")
+    s.add_argument("--no-replay", action="store_true",
+                   help="skip the replay audit (re-detect and re-solve) in the summary")
+    s.set_defaults(func=cmd_report)
 
     s = sub.add_parser("serve", help="serve the REST API for a cell")
     s.add_argument("--config", default="configs/sim.yaml", help="cell config YAML")

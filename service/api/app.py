@@ -31,15 +31,18 @@ from fastapi import APIRouter, Body, Depends, FastAPI, HTTPException, Query, Req
 from fastapi import Path as PathParam
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
+from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from service.api.jobs import JobManager, NoActiveTransformError, RobotBusyError
 from service.api.metrics import CONTENT_TYPE, render_metrics
+from service.api.plots import drift_svg
 from service.api.scheduler import Scheduler, iso, validate_cron
 from service.api.store import FINAL_STATES, Store, jsonable
 from service.config import CellConfig, ConfigError, config_text, load_config
+from service.log.logreader import LogError
+from service.log.report import ReportError
 
 try:
     from service.run.runner import run_calibration
@@ -384,6 +387,35 @@ def create_app(
             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
         )
 
+    @app.get(
+        "/calibrations/{job_id}/report", tags=["calibrations"], response_class=HTMLResponse,
+        responses={200: {"content": {"text/html": {}},
+                         "description": "the run's self-contained calibration report"},
+                   404: {"description": "unknown job"},
+                   409: {"description": "the job has no run log with a result (yet)"}},
+    )
+    async def calibration_report(
+        job_id: str, replay: Annotated[Literal["true", "false"], Query()] = "true",
+    ) -> HTMLResponse:
+        """The calibration report of a finished run (``handeye report``), as one HTML file
+        with every image and plot inline; compared with the active transform when that is
+        another job's. ``replay=false`` skips the replay audit (faster)."""
+        job = get_job_or_404(job_id)
+        if not job.get("mcap_path") or not job.get("result") or "setup" not in job["result"]:
+            raise HTTPException(409, f"job {job_id} has no run log with a result "
+                                f"(state {job['state']})")
+        active = store.active()
+        previous = None
+        if active and active["job_id"] != job_id:
+            prev_job = store.get_job(active["job_id"])
+            previous = prev_job["result"] if prev_job else None
+        try:
+            html = await run_in_threadpool(_report_html, job["mcap_path"], previous,
+                                           replay == "true")
+        except (LogError, ReportError) as e:
+            raise HTTPException(409, f"job {job_id}: {e}") from None
+        return HTMLResponse(html)
+
     @secured.post(
         "/calibrations/{job_id}/cancel", response_model=JobOut,
         tags=["calibrations"],
@@ -460,6 +492,61 @@ def create_app(
                 )
         raise HTTPException(415, "send application/json {\"mcap_path\": ...} or a multipart "
                                  "form with a `file` part")
+
+    # the operator's screen -----------------------------------------------------
+
+    @app.get("/", response_class=HTMLResponse, include_in_schema=False)
+    def dashboard() -> HTMLResponse:
+        """The dashboard (static page; it talks to this API with the operator's token)."""
+        return HTMLResponse((DASHBOARD_DIR / "index.html").read_text(encoding="utf-8"),
+                            headers={"Cache-Control": "no-cache"})
+
+    @app.get("/dashboard/{name}", include_in_schema=False)
+    def dashboard_asset(name: Annotated[str, PathParam(pattern=r"^[a-z]+\.(js|css)$")]) -> Any:
+        path = DASHBOARD_DIR / name
+        if not path.is_file():
+            raise HTTPException(404, f"no dashboard file {name!r}")
+        media = "text/javascript" if name.endswith(".js") else "text/css"
+        return Response(path.read_bytes(), media_type=media,
+                        headers={"Cache-Control": "no-cache"})
+
+    @app.get(
+        "/calibrations/{job_id}/frame.jpg", tags=["calibrations"],
+        response_class=Response,
+        responses={200: {"content": {"image/jpeg": {}},
+                         "description": "the newest live frame, detected corners drawn; "
+                         "`X-Frame-Seq` counts frames, `X-Frame-Label` says what the arm did"},
+                   204: {"description": "no frame yet"}, 404: {"description": "unknown job"}},
+    )
+    def calibration_frame(job_id: str) -> Response:
+        """The newest camera frame of the running (or last) job, for the live view."""
+        get_job_or_404(job_id)
+        latest = jobs.latest_frame(job_id)
+        if latest is None:
+            return Response(status_code=204)
+        seq, frame = latest
+        return Response(frame.jpeg, media_type="image/jpeg", headers={
+            "Cache-Control": "no-store", "X-Frame-Seq": str(seq),
+            "X-Frame-Label": frame.label, "X-Frame-Corners": str(frame.corners),
+        })
+
+    @app.get(
+        "/drift.svg", tags=["transform"], response_class=Response,
+        responses={200: {"content": {"image/svg+xml": {}},
+                         "description": "drift of the verify runs over time against the "
+                         "thresholds (mm and deg)"}},
+    )
+    def drift_plot() -> Response:
+        """The drift plot of every verify run, newest 200, drawn with matplotlib."""
+        items, _ = store.list_jobs(500, 0)
+        points = [
+            (j["finished_at"], j["result"]["drift"]) for j in items
+            if j["mode"] == "verify" and j["finished_at"] and isinstance(j.get("result"), dict)
+            and isinstance(j["result"].get("drift"), dict)
+        ][:200]
+        svg = drift_svg(points, config.api.verify.drift_threshold_mm,
+                        config.api.verify.drift_threshold_deg)
+        return Response(svg, media_type="image/svg+xml", headers={"Cache-Control": "no-store"})
 
     # schedules ------------------------------------------------------------------
 
@@ -540,6 +627,15 @@ def _run_replay(replay: Callable | None, path: str | Path, shown: str | Path) ->
         log.exception("replay of %s failed", shown)
         raise HTTPException(422, f"cannot replay {shown}: {type(e).__name__}: {e}") from None
     return jsonable(report.to_dict() if hasattr(report, "to_dict") else report)
+
+
+DASHBOARD_DIR = Path(__file__).with_name("dashboard")
+
+
+def _report_html(path: str, previous: dict | None, replay: bool) -> str:
+    from service.log.report import render_report, report_context
+
+    return render_report(report_context(path, previous=previous, replay=replay))
 
 
 def _sse_frame(kind: str, data: dict, event_id: int | None = None) -> str:

@@ -97,6 +97,8 @@ class JobManager:
         self._active_id: str | None = None
         self._cancel: dict[str, threading.Event] = {}
         self._threads: dict[str, threading.Thread] = {}
+        self._frames: dict[str, Any] = {}
+        self._frame_seq: dict[str, int] = {}
         self.changes = 0
 
     # queries ------------------------------------------------------------------
@@ -112,6 +114,19 @@ class JobManager:
             return None
         job = self.store.get_job(active["job_id"])
         return job["result"] if job else None
+
+    def latest_frame(self, job_id: str) -> tuple[int, Any] | None:
+        """The newest live frame of a job (``service.run.liveframes.LiveFrame``) and its
+        sequence number, or ``None``; kept in memory for the newest job only."""
+        with self._lock:
+            frame = self._frames.get(job_id)
+            return None if frame is None else (self._frame_seq[job_id], frame)
+
+    def _on_frame(self, job_id: str, frame: Any) -> None:
+        with self._lock:
+            seq = self._frame_seq.get(job_id, 0) + 1
+            self._frames = {job_id: frame}
+            self._frame_seq = {job_id: seq}
 
     def recover(self) -> list[str]:
         """Mark the jobs a dead process left queued/running ``interrupted``; their ids.
@@ -297,7 +312,7 @@ class JobManager:
         run_options = _run_options(
             mode=options["mode"], n_poses=options["n_poses"],
             speed_scale=options["speed_scale"], out_dir=Path(options["out_dir"]),
-            reference=reference,
+            reference=reference, on_frame=lambda frame: self._on_frame(job_id, frame),
         )
         outcome = runner(
             self.config, self.config_text, run_options,

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import threading
+import time
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -28,6 +29,7 @@ from service.log.recording import FrameReprojection, RunRecorder
 from service.robot.base import ProtectiveStop, Robot, RobotError
 from service.run.cell import GuessErrors, envelope_of, intrinsics_of, plan_request, solve_options
 from service.run.events import Event, EventSink
+from service.run.liveframes import LIVE_PERIOD_S, FrameSink, LiveFrame, annotated_jpeg
 from service.run.pipeline import prepare, result_json, solve
 from service.run.simcell import FaultyCamera, SimCellError, SimController
 from solver.calibrate import SolveOptions
@@ -66,6 +68,7 @@ class RunOptions:
     out_dir: Path | None = None
     reference: dict | None = None
     preview_path: Path | None = None
+    on_frame: FrameSink | None = None
 
 
 @dataclass
@@ -214,10 +217,14 @@ class _Run:
         done = threading.Event()
 
         def watch() -> None:
+            next_frame = time.monotonic()
             while not done.wait(0.004):
                 if self.cancel.is_set():
                     self.robot.stop()
                     return
+                if self.options.on_frame is not None and time.monotonic() >= next_frame:
+                    next_frame = time.monotonic() + LIVE_PERIOD_S
+                    self._show_live(f"moving to {label}")
 
         w = threading.Thread(target=watch, daemon=True)
         w.start()
@@ -231,6 +238,25 @@ class _Run:
             done.set()
             w.join()
         self.check_cancel()
+
+    # --- live view ----------------------------------------------------------
+    def _show_live(self, label: str) -> None:
+        """Grab, detect and hand one frame to the live view while the arm moves; a
+        camera hiccup here only costs that frame (capture has its own grab)."""
+        camera = getattr(self.camera, "camera", self.camera)  # past the fault injector
+        try:
+            frame = camera.grab()
+            det, _ = detect_target_with_reason(frame.image, self.spec)
+        except Exception:
+            return
+        self._send_live(frame.image, det, label, station=False)
+
+    def _send_live(self, image: Array, det: Detection | None, label: str, station: bool) -> None:
+        try:
+            self.options.on_frame(LiveFrame(annotated_jpeg(image, det, label), label,
+                                            0 if det is None else len(det), station))
+        except Exception as e:  # the live view never stops a run
+            self.emit("log", f"live view: {e}", level="debug")
 
     # --- capture ------------------------------------------------------------
     def grab_checked(self) -> tuple[Frame | None, str | None]:
@@ -263,6 +289,8 @@ class _Run:
             if attempt == 0:
                 self.emit("log", f"{label}: {reason}, retrying once", level="warning")
         index = len(self.captured.T_base_flange)
+        if frame is not None and self.options.on_frame is not None:
+            self._send_live(frame.image, det, label, station=True)
         if frame is not None:
             self.recorder.log_transforms(self._arm_chain(q), t_ns=frame.t_ns)
             self.recorder.log_frame(

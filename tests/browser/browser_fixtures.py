@@ -1,0 +1,82 @@
+"""A real headless Chromium driven by Selenium through Debian's chromedriver.
+
+``python3 dev.py test`` installs Debian's ``chromium`` and ``chromium-driver``
+where they are missing. Without them these tests skip locally and fail under
+CI (``CI=true``). Screenshots for a person to look at go to ``artifacts/``.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+ARTIFACTS = ROOT / "artifacts"
+
+
+def _browser_paths() -> tuple[str, str] | None:
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    driver = shutil.which("chromedriver")
+    return (chromium, driver) if chromium and driver else None
+
+
+def require_browser() -> tuple[str, str]:
+    """The Chromium and chromedriver paths; fail under CI, skip elsewhere, when absent."""
+    paths = _browser_paths()
+    if paths is None:
+        why = "Debian's chromium and chromium-driver are not installed (python3 dev.py test does)"
+        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+            pytest.fail(why)
+        pytest.skip(why)
+    return paths
+
+
+def new_driver(width: int = 1400, height: int = 2000):
+    """A headless Chromium WebDriver that keeps the page's console log."""
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    chromium, driver = require_browser()
+    options = webdriver.ChromeOptions()
+    options.binary_location = chromium
+    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                f"--window-size={width},{height}"):
+        options.add_argument(arg)
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    return webdriver.Chrome(service=Service(driver), options=options)
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator:
+    driver = new_driver()
+    try:
+        yield driver
+    finally:
+        driver.quit()
+
+
+def console_errors(driver) -> list[str]:
+    """The page's console messages at level SEVERE since the last call."""
+    return [e["message"] for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+
+
+def screenshot(driver, name: str) -> Path:
+    """Save the whole page as ``artifacts/<name>.png``; its path."""
+    ARTIFACTS.mkdir(exist_ok=True)
+    path = ARTIFACTS / f"{name}.png"
+    height = driver.execute_script("return document.documentElement.scrollHeight")
+    driver.set_window_size(1400, max(900, min(int(height) + 40, 6000)))
+    driver.save_screenshot(str(path))
+    return path
+
+
+def all_images_loaded(driver) -> list[str]:
+    """The ``src`` (cut short) of every <img> that did not load; empty when all did."""
+    return driver.execute_script(
+        "return [...document.images].filter(i => !(i.complete && i.naturalWidth > 0))"
+        ".map(i => (i.id || i.alt) + ': ' + (i.src || '').slice(0, 60));"
+    )

@@ -1,0 +1,176 @@
+"""The dashboard at ``/`` in a real headless Chromium, against the simulated cell.
+
+One real service process (``serve``), the real runner and the simulated UR
+controller; the browser clicks Calibrate, gives the token when asked, watches
+the live frames and the progress, and reads the result, the history and the
+drift plot. The test writes ``artifacts/dashboard-mid-run.png`` and
+``artifacts/dashboard-result.png``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import httpx
+import pytest
+import yaml
+
+from tests.api.server_fixtures import LiveServer, sim_doc
+from tests.browser.browser_fixtures import (
+    all_images_loaded,
+    console_errors,
+    new_driver,
+    screenshot,
+)
+from tests.service.sim_fixtures import free_loopback_host
+
+pytestmark = pytest.mark.slow
+
+TOKEN = "dashboard-test-token-0123456789"
+RUN_TIMEOUT_S = 240.0
+
+
+def _wait(predicate, timeout_s: float, what: str, poll_s: float = 0.1):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(poll_s)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def dashboard_run(tmp_path_factory):
+    """Drive one calibration from the dashboard; what the browser saw along the way."""
+    from selenium.common.exceptions import NoAlertPresentException
+    from selenium.webdriver.common.by import By
+
+    tmp = tmp_path_factory.mktemp("dashboard")
+    doc = sim_doc(tmp, token=TOKEN)
+    doc["sim"]["time_scale"] = 5.0
+    doc["robot"]["host"] = free_loopback_host()
+    doc["plan"]["n_poses"] = 8
+    doc["output"]["live"] = {"enabled": False}
+    cfg = tmp / "cell.yaml"
+    cfg.write_text(yaml.safe_dump(doc))
+    server = LiveServer(cfg).start()
+    driver = new_driver()
+    seen: dict = {"frames": set(), "moving_frames": set(), "poses": set()}
+    try:
+        driver.get(server.url + "/")
+        _wait(lambda: "service" in driver.find_element(By.ID, "st-service").text
+              and "…" not in driver.find_element(By.ID, "st-service").text, 20, "the status")
+        seen["status_on_load"] = driver.find_element(By.ID, "st-service").text
+        confirm = driver.find_element(By.ID, "opt-confirm")
+        if confirm.is_selected():
+            confirm.click()  # this run is approved up front; the approval test reviews the plan
+        driver.find_element(By.ID, "btn-calibrate").click()
+
+        def alert():
+            try:
+                return driver.switch_to.alert
+            except NoAlertPresentException:
+                return None
+
+        prompt = _wait(alert, 10, "the token prompt")
+        seen["prompt_text"] = prompt.text
+        prompt.send_keys(TOKEN)
+        prompt.accept()
+        deadline = time.monotonic() + RUN_TIMEOUT_S
+        shot_taken = False
+        while time.monotonic() < deadline:
+            live = driver.find_element(By.ID, "live")
+            seq = live.get_attribute("data-seq")
+            label = driver.find_element(By.ID, "live-label").text
+            if seq:
+                seen["frames"].add(seq)
+                if label.startswith("moving"):
+                    seen["moving_frames"].add(seq)
+            pose = driver.find_element(By.ID, "pr-pose").text
+            if pose:
+                seen["poses"].add(pose)
+            if not shot_taken and "pose 3 of" in pose and seq:
+                seen["mid_run_shot"] = screenshot(driver, "dashboard-mid-run")
+                shot_taken = True
+            if driver.find_element(By.ID, "result").is_displayed():
+                break
+            time.sleep(0.05)
+        _wait(lambda: driver.find_element(By.ID, "result").is_displayed(), 10, "the result")
+        _wait(lambda: driver.find_elements(By.CSS_SELECTOR, "#history-table tbody tr"), 10,
+              "the history")
+        drift_loaded = ("const i = document.getElementById('drift-plot');"
+                        "return i.complete && i.naturalWidth > 0")
+        _wait(lambda: driver.execute_script(drift_loaded), 10, "the drift plot")
+        seen["verdict"] = driver.find_element(By.ID, "res-verdict").text
+        seen["matrix"] = driver.find_element(By.ID, "res-matrix").text
+        seen["ur"] = driver.find_element(By.ID, "res-ur").text
+        seen["ros"] = driver.find_element(By.ID, "res-ros").text
+        seen["history"] = [r.text for r in driver.find_elements(
+            By.CSS_SELECTOR, "#history-table tbody tr")]
+        seen["events"] = driver.find_element(By.ID, "events").text
+        seen["unloaded_images"] = [i for i in all_images_loaded(driver)
+                                   if not i.startswith("plan-preview")]
+        seen["console_errors"] = console_errors(driver)
+        seen["result_shot"] = screenshot(driver, "dashboard-result")
+        job_id = driver.execute_script(
+            "return document.querySelector('#history-table tbody tr').dataset.id")
+        seen["report"] = httpx.get(f"{server.url}/calibrations/{job_id}/report?replay=false",
+                                   headers={"Authorization": f"Bearer {TOKEN}"}, timeout=120)
+        yield seen
+    finally:
+        driver.quit()
+        server.stop()
+
+
+def test_the_dashboard_loads_with_the_cell_status(dashboard_run):
+    assert dashboard_run["status_on_load"].startswith("service ")
+
+
+def test_calibrate_asks_for_the_token_once_and_starts_a_run(dashboard_run):
+    assert "token" in dashboard_run["prompt_text"]
+    assert dashboard_run["poses"], "no progress was shown"
+
+
+def test_the_live_view_updates_while_the_arm_moves(dashboard_run):
+    assert len(dashboard_run["frames"]) >= 10
+    assert len(dashboard_run["moving_frames"]) >= 3
+
+
+def test_the_progress_counts_the_planned_poses(dashboard_run):
+    assert any("of 8" in p for p in dashboard_run["poses"])
+
+
+def test_the_result_shows_the_matrix_and_paste_ready_poses(dashboard_run):
+    assert dashboard_run["verdict"] in ("ACCEPTED", "NOT ACCEPTED")
+    rows = dashboard_run["matrix"].splitlines()
+    assert len(rows) == 4 and rows[3].split() == ["0.000000", "0.000000", "0.000000", "1.000000"]
+    assert dashboard_run["ur"].startswith("p[")
+    assert "static_transform_publisher" in dashboard_run["ros"]
+
+
+def test_the_history_lists_the_run(dashboard_run):
+    assert any("calibrate" in row and "succeeded" in row for row in dashboard_run["history"])
+
+
+def test_every_image_loads_and_the_page_logs_no_errors(dashboard_run):
+    assert dashboard_run["unloaded_images"] == []
+    # Chrome logs every 4xx answer to fetch() as an error; these are the API's own
+    # answers the page handles (401 before the token is given, 404 while no
+    # transform is active). Anything else, a script error above all, fails.
+    handled = ("status of 401", "/transform - Failed to load resource: the server responded "
+               "with a status of 404")
+    errors = [e for e in dashboard_run["console_errors"] if not any(h in e for h in handled)]
+    assert errors == []
+
+
+def test_screenshots_are_written_for_a_person_to_look_at(dashboard_run):
+    for key in ("mid_run_shot", "result_shot"):
+        assert dashboard_run[key].stat().st_size > 10_000
+
+
+def test_the_run_s_report_is_served_as_one_html_page(dashboard_run):
+    r = dashboard_run["report"]
+    assert r.status_code == 200, r.text[:300]
+    assert r.headers["content-type"].startswith("text/html")
+    assert "handeye calibration report" in r.text and 'src="data:image/png;base64,' in r.text

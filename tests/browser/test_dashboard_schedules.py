@@ -1,0 +1,93 @@
+"""The dashboard's schedule editor in a real headless Chromium (no run is started)."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+import yaml
+
+from tests.api.server_fixtures import LiveServer, sim_doc
+from tests.browser.browser_fixtures import new_driver
+
+TOKEN = "schedule-test-token-0123456789"
+
+
+@pytest.fixture(scope="module")
+def page(tmp_path_factory):
+    from selenium.webdriver.common.by import By
+
+    tmp = tmp_path_factory.mktemp("schedules")
+    doc = sim_doc(tmp, token=TOKEN)
+    cfg = tmp / "cell.yaml"
+    cfg.write_text(yaml.safe_dump(doc))
+    server = LiveServer(cfg).start()
+    driver = new_driver(1400, 1200)
+    try:
+        driver.get(server.url + "/")
+        driver.execute_script(f"sessionStorage.setItem('handeye-token', '{TOKEN}')")
+        driver.get(server.url + "/")
+        driver.find_element(By.ID, "schedule-table")
+        yield driver, server
+    finally:
+        driver.quit()
+        server.stop()
+
+
+def _rows(driver):
+    from selenium.webdriver.common.by import By
+
+    return {r.get_attribute("data-name"): r
+            for r in driver.find_elements(By.CSS_SELECTOR, "#schedule-table tbody tr")}
+
+
+def _wait_for(predicate, timeout_s: float = 10.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def _submit(driver, name: str, cron: str) -> None:
+    from selenium.webdriver.common.by import By
+
+    for field, value in (("sc-name", name), ("sc-cron", cron)):
+        box = driver.find_element(By.ID, field)
+        box.clear()
+        box.send_keys(value)
+    driver.find_element(By.CSS_SELECTOR, "#schedule-form button[type=submit]").click()
+
+
+def test_a_schedule_added_in_the_form_appears_with_its_next_run(page):
+    driver, _ = page
+    _submit(driver, "nightly", "0 2 * * *")
+    assert _wait_for(lambda: "nightly" in _rows(driver))
+    assert _rows(driver)["nightly"].find_element("css selector", ".cron").get_attribute(
+        "value") == "0 2 * * *"
+
+
+def test_an_impossible_cron_is_refused_with_the_service_s_reason(page):
+    from selenium.webdriver.common.by import By
+
+    driver, _ = page
+    _submit(driver, "never", "0 0 31 2 *")
+    assert _wait_for(lambda: "schedule never" in driver.find_element(By.ID, "message").text)
+    assert "never" not in _rows(driver)
+
+
+def test_a_schedule_edited_in_its_row_is_saved(page):
+    import httpx
+
+    driver, server = page
+    _submit(driver, "weekly", "0 3 * * 1")
+    assert _wait_for(lambda: "weekly" in _rows(driver))
+    row = _rows(driver)["weekly"]
+    cron = row.find_element("css selector", ".cron")
+    cron.clear()
+    cron.send_keys("30 4 * * 1")
+    row.find_element("css selector", ".save").click()
+    assert _wait_for(lambda: any(
+        s["name"] == "weekly" and s["cron"] == "30 4 * * 1"
+        for s in httpx.get(server.url + "/schedules").json()))

@@ -1,0 +1,105 @@
+"""The calibration report of a real simulated run, opened in a real headless Chromium.
+
+Writes ``artifacts/report.png`` (the page) and ``artifacts/report.pdf``.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+import yaml
+
+from service.config import parse_config
+from service.run.runner import RunOptions, run_calibration
+from tests.browser.browser_fixtures import (
+    ARTIFACTS,
+    all_images_loaded,
+    console_errors,
+    new_driver,
+    require_browser,
+    screenshot,
+)
+from tests.service.sim_fixtures import free_loopback_host
+
+pytestmark = pytest.mark.slow
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+@pytest.fixture(scope="module")
+def run_log(tmp_path_factory) -> Path:
+    tmp = tmp_path_factory.mktemp("report")
+    doc = yaml.safe_load((CONFIGS / "sim.yaml").read_text())
+    doc["sim"]["time_scale"] = 20.0
+    doc["robot"]["host"] = free_loopback_host()
+    doc["output"]["dir"] = str(tmp / "runs")
+    doc["output"]["live"] = {"enabled": False}
+    doc["sim"]["faults"] = {"target_hidden_at_poses": [2]}
+    out = run_calibration(parse_config(doc, source="sim.yaml"), yaml.safe_dump(doc),
+                          RunOptions(n_poses=6), lambda ev: None, threading.Event())
+    assert out.state == "succeeded", out.error
+    return Path(out.mcap_path)
+
+
+@pytest.fixture(scope="module")
+def report(run_log, tmp_path_factory) -> Path:
+    require_browser()
+    html = tmp_path_factory.mktemp("html") / "report.html"
+    r = subprocess.run([sys.executable, "-m", "service.cli", "report", str(run_log), "-o",
+                        str(html), "--pdf"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    ARTIFACTS.mkdir(exist_ok=True)
+    shutil.copy(html.with_suffix(".pdf"), ARTIFACTS / "report.pdf")
+    return html
+
+
+@pytest.fixture(scope="module")
+def page(report):
+    driver = new_driver(1200, 1600)
+    try:
+        driver.get(report.as_uri())
+        yield driver
+    finally:
+        driver.quit()
+
+
+def test_the_report_opens_with_every_image_and_plot_loaded(page):
+    assert all_images_loaded(page) == []
+    n_images = page.execute_script("return document.images.length")
+    thumbs = page.execute_script("return document.querySelectorAll('#thumbnails img').length")
+    assert thumbs >= 7 and n_images == thumbs + 2  # every frame, the residual and coverage plots
+
+
+def test_the_report_logs_no_console_errors(page):
+    assert console_errors(page) == []
+
+
+def test_the_summary_gives_the_verdict_the_log_hash_and_the_replay(page, run_log):
+    import hashlib
+
+    from selenium.webdriver.common.by import By
+
+    assert page.find_element(By.ID, "verdict").text in ("ACCEPTED", "NOT ACCEPTED")
+    sha = hashlib.sha256(run_log.read_bytes()).hexdigest()
+    assert page.find_element(By.ID, "mcap-sha256").text == sha
+    assert "AGREES" in page.find_element(By.ID, "replay").text
+
+
+def test_rejected_samples_are_listed_with_their_reasons(page):
+    from selenium.webdriver.common.by import By
+
+    rows = page.find_elements(By.CSS_SELECTOR, "#rejected tr")[1:]
+    assert rows and all(len(r.text.split(maxsplit=1)) == 2 for r in rows)
+
+
+def test_the_report_prints_to_pdf(report):
+    pdf = report.with_suffix(".pdf").read_bytes()
+    assert pdf.startswith(b"%PDF-") and b"/Type /Page" in pdf
+
+
+def test_a_screenshot_of_the_report_is_written(page):
+    assert screenshot(page, "report").stat().st_size > 10_000
