@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import threading
+import time
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -24,15 +25,18 @@ from planner.safety import check_configuration
 from service.camera.base import Camera, CameraError, Frame, check_frame
 from service.config import CellConfig
 from service.formats import transform_formats
-from service.log.recording import RunRecorder
+from service.log.recording import FrameReprojection, RunRecorder
 from service.robot.base import ProtectiveStop, Robot, RobotError
 from service.run.cell import GuessErrors, envelope_of, intrinsics_of, plan_request, solve_options
 from service.run.events import Event, EventSink
+from service.run.liveframes import LIVE_PERIOD_S, FrameSink, LiveFrame, annotated_jpeg
 from service.run.pipeline import prepare, result_json, solve
 from service.run.simcell import FaultyCamera, SimCellError, SimController
 from solver.calibrate import SolveOptions
 from solver.detection import detect_target_with_reason
-from solver.problem import CalibrationError, Detection, unknown_names
+from solver.problem import CalibrationError, Detection, mount_motion, unknown_names
+from solver.projection import project_points
+from solver.quality import predicted_camera_target
 from solver.targets import target_points
 from solver.transforms import (
     Array,
@@ -64,6 +68,7 @@ class RunOptions:
     out_dir: Path | None = None
     reference: dict | None = None
     preview_path: Path | None = None
+    on_frame: FrameSink | None = None
 
 
 @dataclass
@@ -83,6 +88,7 @@ class _Captured:
     joints: list[Array] = field(default_factory=list)
     detections: list[tuple[Detection | None, str]] = field(default_factory=list)
     labels: list[str] = field(default_factory=list)
+    t_ns: list[int | None] = field(default_factory=list)
 
 
 def _make_robot(config: CellConfig, sim: SimController | None) -> Robot:
@@ -211,10 +217,14 @@ class _Run:
         done = threading.Event()
 
         def watch() -> None:
+            next_frame = time.monotonic()
             while not done.wait(0.004):
                 if self.cancel.is_set():
                     self.robot.stop()
                     return
+                if self.options.on_frame is not None and time.monotonic() >= next_frame:
+                    next_frame = time.monotonic() + LIVE_PERIOD_S
+                    self._show_live(f"moving to {label}")
 
         w = threading.Thread(target=watch, daemon=True)
         w.start()
@@ -228,6 +238,25 @@ class _Run:
             done.set()
             w.join()
         self.check_cancel()
+
+    # --- live view ----------------------------------------------------------
+    def _show_live(self, label: str) -> None:
+        """Grab, detect and hand one frame to the live view while the arm moves; a
+        camera hiccup here only costs that frame (capture has its own grab)."""
+        camera = getattr(self.camera, "camera", self.camera)  # past the fault injector
+        try:
+            frame = camera.grab()
+            det, _ = detect_target_with_reason(frame.image, self.spec)
+        except Exception:
+            return
+        self._send_live(frame.image, det, label, station=False)
+
+    def _send_live(self, image: Array, det: Detection | None, label: str, station: bool) -> None:
+        try:
+            self.options.on_frame(LiveFrame(annotated_jpeg(image, det, label), label,
+                                            0 if det is None else len(det), station))
+        except Exception as e:  # the live view never stops a run
+            self.emit("log", f"live view: {e}", level="debug")
 
     # --- capture ------------------------------------------------------------
     def grab_checked(self) -> tuple[Frame | None, str | None]:
@@ -260,6 +289,8 @@ class _Run:
             if attempt == 0:
                 self.emit("log", f"{label}: {reason}, retrying once", level="warning")
         index = len(self.captured.T_base_flange)
+        if frame is not None and self.options.on_frame is not None:
+            self._send_live(frame.image, det, label, station=True)
         if frame is not None:
             self.recorder.log_transforms(self._arm_chain(q), t_ns=frame.t_ns)
             self.recorder.log_frame(
@@ -270,6 +301,7 @@ class _Run:
         self.captured.joints.append(q)
         self.captured.detections.append((det, reason if det is None else ""))
         self.captured.labels.append(label)
+        self.captured.t_ns.append(None if frame is None else frame.t_ns)
         if det is None:
             self.emit("detection", f"{label}: skipped ({reason})", level="warning",
                       sample=index, found=False, reason=reason)
@@ -364,6 +396,7 @@ class _Run:
 
     def plan(self, X: Array, Y: Array, n_poses: int | None) -> Plan:
         self.set_step("plan", "planning calibration poses")
+        self.recorder.log_transforms(self._estimated_frames(X, Y))
         req = plan_request(self.config, X, Y, n_poses=n_poses,
                            speed_scale=self.options.speed_scale, q_home=self.q_home,
                            guess_errors=self.guess_errors)
@@ -426,6 +459,7 @@ class _Run:
                 f"{y_name}_rotation_deg": ey[0], f"{y_name}_translation_mm": ey[1],
             }
         self.recorder.log_transforms(self._estimated_frames(res.X, res.Y))
+        self.recorder.log_reprojections(self._reprojections(res))
         self.emit("residuals", f"reprojection RMS {out['residuals']['reprojection_rms_px']:.3f} px,"
                   f" camera 1-sigma {out['uncertainty']['translation_mm_1sigma']:.3f} mm / "
                   f"{out['uncertainty']['rotation_deg_1sigma']:.4f} deg",
@@ -433,9 +467,30 @@ class _Run:
         return out
 
     def _estimated_frames(self, X: Array, Y: Array) -> dict:
+        """The camera and target frames for ``/tf``, under the names the images
+        (``frame_id`` ``camera``) and the detections use, so Foxglove's 3D
+        panel places the camera; logged from the bootstrap and after the solve."""
         if self.config.setup == "eye_to_hand":
-            return {("base", "camera_estimated"): X, ("flange", "target_estimated"): Y}
-        return {("flange", "camera_estimated"): X, ("base", "target_estimated"): Y}
+            return {("base", "camera"): X, ("flange", "target"): Y}
+        return {("flange", "camera"): X, ("base", "target"): Y}
+
+    def _reprojections(self, res) -> list[FrameReprojection]:
+        """Each logged frame's corners as the solution predicts them through the
+        reported robot pose (what the per-sample reprojection RMS measures)."""
+        c = self.captured
+        rejected = {r.index: r.reason for r in res.samples_rejected}
+        out = []
+        for i, (t_ns, T, (det, _)) in enumerate(
+            zip(c.t_ns, c.T_base_flange, c.detections, strict=True)
+        ):
+            if t_ns is None:
+                continue
+            rep = None
+            if det is not None:
+                C = predicted_camera_target(res.X, res.Y, mount_motion(self.config.setup, T))
+                rep = project_points(det.points_target_m, C, res.intrinsics)
+            out.append(FrameReprojection(t_ns, det, rep, rejected.get(i)))
+        return out
 
     def verify_drift(self, out: dict) -> None:
         ref = self.options.reference
@@ -448,6 +503,19 @@ class _Run:
                         "exceeded": dt > v.drift_threshold_mm or dr > v.drift_threshold_deg}
         self.emit("residuals", f"drift of the active transform: {dt:.3f} mm, {dr:.4f} deg",
                   drift=out["drift"])
+
+    def _start_live_view(self) -> None:
+        live = self.config.output.live
+        if not live.enabled:
+            return
+        try:
+            server = self.recorder.serve_live(live.host, live.port)
+        except Exception as e:  # a taken port costs the live view, not the run
+            self.emit("log", f"live view not started on {live.host}:{live.port}: {e}",
+                      level="warning")
+            return
+        url = f"ws://{live.host}:{server.port}"
+        self.emit("live_view", f"live view for Foxglove at {url}", url=url)
 
     # --- the whole run ------------------------------------------------------
     def run(self) -> RunOutcome:
@@ -462,6 +530,7 @@ class _Run:
                       "robot_model": self.config.robot.model},
         )
         plan_json = None
+        self._start_live_view()
         try:
             self.connect()
             if opts.mode == "dry_run":
