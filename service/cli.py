@@ -291,6 +291,54 @@ def cmd_sim_controller(args: argparse.Namespace, rest: list[str]) -> int:
     return sim_main(rest)
 
 
+# --- target -----------------------------------------------------------------
+def cmd_target(args: argparse.Namespace) -> int:
+    from service.target_print import (
+        TargetPrintError,
+        make_target_spec,
+        target_config_text,
+        write_target,
+    )
+
+    try:
+        spec = make_target_spec(
+            args.type, rows=args.rows, cols=args.cols, square_mm=args.square_mm,
+            marker_mm=args.marker_mm, dictionary=args.dict, tag_id=args.id,
+        )
+        layout = write_target(args.output, spec, args.paper)
+    except TargetPrintError as e:
+        raise UserError(str(e)) from None
+    except OSError as e:
+        raise UserError(f"-o {args.output}: cannot write: {e.strerror}") from None
+    sheet = f"{layout.paper.upper() if layout.paper != 'letter' else 'Letter'}"
+    print(f"wrote {args.output} ({sheet}{' landscape' if layout.landscape else ''}); "
+          "print it at 100 % and check the scale bar with a ruler", file=sys.stderr)
+    print("# the config's target block for this print:")
+    print(target_config_text(spec), end="")
+    return 0
+
+
+def _add_target_parser(sub) -> None:
+    s = sub.add_parser("target", help="write a printable calibration target (PDF or SVG) and "
+                                      "print its config block")
+    s.add_argument("--type", required=True, choices=["checkerboard", "charuco", "apriltag"])
+    s.add_argument("--rows", type=int, default=None,
+                   help="squares down (not inner corners; default 6)")
+    s.add_argument("--cols", type=int, default=None,
+                   help="squares across (default 9); checkerboard: one of rows/cols even")
+    s.add_argument("--square-mm", type=float, default=None, help="square side [mm] (default 20)")
+    s.add_argument("--marker-mm", type=float, default=None,
+                   help="ChArUco marker side (default 15) or AprilTag side, outer edge of the "
+                        "black border (default 120) [mm]")
+    s.add_argument("--dict", default=None,
+                   help="ChArUco dictionary (default DICT_5X5_100) or AprilTag family "
+                        "(default 36h11)")
+    s.add_argument("--id", type=int, default=None, help="AprilTag id (default 0)")
+    s.add_argument("--paper", default="a4", choices=["a4", "a3", "letter"])
+    s.add_argument("-o", "--output", required=True, help="file to write (.pdf or .svg)")
+    s.set_defaults(func=cmd_target)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="handeye",
@@ -358,6 +406,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("sim-controller", add_help=False,
                        help="run the simulated UR controller (see handeye sim-controller -h)")
     s.set_defaults(func=None)
+    _add_target_parser(sub)
     return p
 
 
