@@ -3,13 +3,18 @@
 
 ``python3 dev.py demo``  installs everything into ``.venv`` and calibrates the
 built-in simulated cell; ``python3 dev.py test`` installs and runs the tests.
-Only Python 3.11 and pip are needed: every dependency comes from PyPI.
+Only Python 3.11 and pip are needed: every Python dependency comes from PyPI.
+On Debian, as root, it also apt-get installs the system packages the camera and
+target tests use (``DEBIAN_PACKAGES``: Aravis and its fake GigE Vision camera,
+pdftoppm) and builds PyGObject into ``.venv``; under CI (``CI=true``) not being
+able to is an error.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import subprocess
 import sys
 import venv
@@ -25,8 +30,93 @@ def _stamp() -> str:
     return hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()[:16]
 
 
+# Debian packages the tests' real parts need: pdftoppm (printed targets), Aravis
+# with its fake GigE Vision camera, and what PyGObject builds against.
+DEBIAN_PACKAGES = (
+    "poppler-utils", "aravis-tools", "gir1.2-aravis-0.8", "libcairo2-dev", "pkg-config", "gcc",
+)
+
+
+def _under_ci() -> bool:
+    return os.environ.get("CI", "").strip().lower() in ("1", "true", "yes")
+
+
+def _apt_has(package: str) -> bool:
+    return subprocess.call(["apt-cache", "show", package], stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL) == 0
+
+
+def _dpkg_installed(package: str) -> bool:
+    out = subprocess.run(["dpkg-query", "-W", "-f=${Status}", package], capture_output=True,
+                         text=True)
+    return out.returncode == 0 and out.stdout.endswith("installed")
+
+
+def _girepository_dev() -> str:
+    """The GObject introspection headers' package (GLib's 2.0 where the distro has it)."""
+    return "libgirepository-2.0-dev" if _apt_has("libgirepository-2.0-dev") else (
+        "libgirepository1.0-dev")
+
+
+def ensure_system_packages() -> None:
+    """apt-get install the Debian packages in ``DEBIAN_PACKAGES`` that are missing.
+
+    Off Debian, or without root, it says what is missing; under CI (env
+    ``CI=true``) that is an error, since tests must not skip their real parts.
+    """
+    if not shutil.which("dpkg-query") or not shutil.which("apt-get"):
+        _system_missing("not a Debian system (no apt-get)", DEBIAN_PACKAGES)
+        return
+    wanted = [*DEBIAN_PACKAGES, _girepository_dev() if shutil.which("apt-cache") else
+              "libgirepository1.0-dev"]
+    missing = [p for p in wanted if not _dpkg_installed(p)]
+    if not missing:
+        return
+    if hasattr(os, "geteuid") and os.geteuid() != 0:
+        _system_missing("not root, cannot apt-get install", missing)
+        return
+    print(f"installing Debian packages: {' '.join(missing)}", flush=True)
+    env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
+    subprocess.call(["apt-get", "update", "-q"], env=env, stdout=subprocess.DEVNULL)
+    if subprocess.call(["apt-get", "install", "-y", "-q", "--no-install-recommends", *missing],
+                       env=env, stdout=subprocess.DEVNULL) != 0:
+        _system_missing("apt-get install failed", missing)
+
+
+def _system_missing(why: str, packages) -> None:
+    message = f"{why}: missing Debian packages {' '.join(packages)}"
+    if _under_ci():
+        sys.exit(f"dev.py: {message} (CI=true: the tests need them)")
+    print(f"dev.py: warning: {message}; their tests will be skipped", flush=True)
+
+
+def ensure_gi() -> None:
+    """PyGObject in ``.venv`` (built from PyPI against the system's GObject
+    introspection), so the genicam camera driver can load Aravis."""
+    check = "import gi; gi.require_version('Aravis', '0.8'); from gi.repository import Aravis"
+    if subprocess.call([str(PY), "-c", check], stderr=subprocess.DEVNULL) == 0:
+        return
+    have_2 = bool(shutil.which("pkg-config")) and subprocess.call(
+        ["pkg-config", "--exists", "girepository-2.0"], stderr=subprocess.DEVNULL) == 0
+    # PyGObject 3.51 and later build only against GLib's girepository-2.0.
+    requirement = "PyGObject>=3.42" if have_2 else "PyGObject>=3.42,<3.51"
+    print(f"installing {requirement} into {VENV} (builds once, ~1-2 min)", flush=True)
+    if subprocess.call([str(PY), "-m", "pip", "install", "-q", requirement]) != 0:
+        _system_missing("PyGObject did not build", ["(PyGObject from PyPI)"])
+        return
+    if subprocess.call([str(PY), "-c", check], stderr=subprocess.DEVNULL) != 0:
+        _system_missing("Aravis is not loadable from .venv", ["gir1.2-aravis-0.8"])
+
+
 def ensure_env() -> None:
-    """Create ``.venv`` and install the project with its dev extras when needed."""
+    """Create ``.venv`` and install the project with its dev extras when needed,
+    with the Debian packages and PyGObject the camera and target tests use."""
+    ensure_system_packages()
+    _ensure_venv()
+    ensure_gi()
+
+
+def _ensure_venv() -> None:
     stamp_file = VENV / ".handeye-installed"
     if stamp_file.exists() and stamp_file.read_text() == _stamp():
         return

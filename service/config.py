@@ -66,7 +66,7 @@ class RobotConfig(_Strict):
 
 
 class CameraConfig(_Strict):
-    driver: Literal["sim", "opencv", "folder"] = "sim"
+    driver: Literal["sim", "opencv", "folder", "genicam"] = "sim"
     device: int | str = 0
     folder: str | None = None
     width: int = Field(gt=0)
@@ -77,6 +77,11 @@ class CameraConfig(_Strict):
     intrinsics_file: str | None = None
     exposure: float | None = None
     flush_frames: int = Field(2, ge=0)
+    # genicam driver: exposure above is in µs there; device = Aravis id, serial or IP.
+    pixel_format: str | None = None
+    gain_db: float | None = None
+    trigger: Literal["software", "off"] = "software"
+    frame_timeout_s: float = Field(2.0, gt=0, le=60)
 
     @field_validator("K")
     @classmethod

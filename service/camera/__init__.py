@@ -40,6 +40,10 @@ def open_camera(config: CameraConfig, base_dir: str | Path | None = None) -> Cam
             config.device, config.width, config.height, intrinsics,
             exposure=config.exposure, flush_frames=config.flush_frames,
         )
+    if config.driver == "genicam":
+        from service.camera.genicam import open_genicam
+
+        return open_genicam(config, intrinsics)
     if config.driver == "folder":
         if not config.folder:
             raise CameraError("camera.folder: required for the folder driver")

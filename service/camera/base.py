@@ -35,11 +35,16 @@ class Frame:
     image : (H, W) grey or (H, W, 3) BGR uint8.
     t_ns : capture time, host clock (``time.time_ns()``) [ns].
     index : frame counter of the driver (one per :meth:`Camera.grab`).
+    device_t_ns : the camera's own timestamp of the frame [ns, device clock],
+        when the device gives one (GenICam); None otherwise.
+    device_frame_id : the camera's own frame counter, when it gives one.
     """
 
     image: np.ndarray
     t_ns: int
     index: int
+    device_t_ns: int | None = None
+    device_frame_id: int | None = None
 
 
 @runtime_checkable

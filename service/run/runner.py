@@ -134,6 +134,10 @@ def _make_camera(config: CellConfig, sim: SimController | None, robot: Robot) ->
         return OpenCVCamera(
             c.device, c.width, c.height, intr, exposure=c.exposure, flush_frames=c.flush_frames
         )
+    if c.driver == "genicam":
+        from service.camera.genicam import open_genicam
+
+        return open_genicam(c, intr)
     from service.camera.folder import FolderCamera
 
     if not c.folder:
