@@ -21,12 +21,19 @@ robot:
                              #       see the datasheet); the robot prior is never made tighter than it
 
 camera:
-  driver: opencv             # opencv (UVC/V4L2 device or stream URL) | folder (dry runs from images)
-  device: 0                  # EDIT: /dev/video index or a stream URL
+  driver: opencv             # opencv (UVC/V4L2 device or stream URL) | genicam (GigE Vision /
+                             # USB3 Vision via Aravis) | folder (dry runs from images)
+  device: 0                  # EDIT: /dev/video index or a stream URL; genicam: serial, Aravis id
+                             # or IP address (handeye cameras lists them)
   width: 1920
   height: 1200
   exposure: null             # driver units; null leaves auto exposure
   flush_frames: 3            # frames discarded before each grab so none is stale
+  # genicam only (exposure is then in µs):
+  # pixel_format: Mono8      # null keeps the camera's
+  # gain_db: 0.0             # null keeps the camera's
+  # trigger: software        # software: one exposure per grab after the arm settled | off
+  # frame_timeout_s: 2.0
   intrinsics_file: null      # a YAML with K and dist, or give them here:
   K: [[1650.0, 0.0, 960.0], [0.0, 1650.0, 600.0], [0.0, 0.0, 1.0]]   # EDIT
   dist: [0.0, 0.0, 0.0, 0.0, 0.0]                                      # EDIT (OpenCV order)

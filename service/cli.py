@@ -339,6 +339,22 @@ def _add_target_parser(sub) -> None:
     s.set_defaults(func=cmd_target)
 
 
+# --- cameras ----------------------------------------------------------------
+def cmd_cameras(args: argparse.Namespace) -> int:
+    from service.camera.discovery import list_cameras, listing_text
+
+    listing = list_cameras()
+    print(_dump(listing.to_dict()) if args.json else listing_text(listing))
+    return 0
+
+
+def _add_cameras_parser(sub) -> None:
+    s = sub.add_parser("cameras", help="list the UVC and GenICam cameras this machine sees, "
+                                       "with their modes")
+    s.add_argument("--json", action="store_true", help="print the listing as JSON")
+    s.set_defaults(func=cmd_cameras)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="handeye",
@@ -407,6 +423,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="run the simulated UR controller (see handeye sim-controller -h)")
     s.set_defaults(func=None)
     _add_target_parser(sub)
+    _add_cameras_parser(sub)
     return p
 
 

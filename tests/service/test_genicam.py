@@ -3,6 +3,7 @@ GVCP/GVSP protocol on 127.0.0.1 (no mocks)."""
 
 from __future__ import annotations
 
+import json
 import time
 
 import numpy as np
@@ -151,3 +152,25 @@ def test_genicam_bayer_rg_is_demosaiced_with_red_top_left() -> None:
 def test_unsupported_pixel_format_is_an_error_naming_the_key() -> None:
     with pytest.raises(CameraError, match="camera.pixel_format"):
         to_image(bytes(16), 4, 4, "YUV422_8")
+
+
+def test_cameras_command_lists_the_genicam_camera_with_its_modes(
+    fake_gige_camera, capsys,  # noqa: F811
+) -> None:
+    from service.cli import main
+
+    assert main(["cameras", "--json"]) == 0
+    listing = json.loads(capsys.readouterr().out)
+    mine = [g for g in listing["genicam"] if g["serial"] == fake_gige_camera.serial]
+    assert len(mine) == 1 and mine[0]["error"] == ""
+    assert mine[0]["modes"]["sensor_px"] == [2048, 2048]
+    assert "Mono8" in mine[0]["modes"]["pixel_formats"]
+    assert "Software" in mine[0]["modes"]["trigger_sources"]
+
+
+def test_a_video_node_that_cannot_be_opened_is_listed_with_the_reason(tmp_path) -> None:
+    from service.camera.discovery import list_uvc
+
+    (tmp_path / "video3").write_bytes(b"")
+    [cam] = list_uvc(tmp_path)
+    assert cam.config_device == 3 and "could not be opened" in cam.error
