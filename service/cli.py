@@ -355,6 +355,62 @@ def _add_cameras_parser(sub) -> None:
     s.set_defaults(func=cmd_cameras)
 
 
+# --- intrinsics -------------------------------------------------------------
+def cmd_intrinsics(args: argparse.Namespace) -> int:
+    from service.run.intrinsics_run import (
+        intrinsics_from_images,
+        intrinsics_summary,
+        load_intrinsics_config,
+        outcome_json,
+        run_intrinsics,
+        write_intrinsics_files,
+    )
+
+    cfg, text, nominal = load_intrinsics_config(args.config, args.hfov_deg)
+    if args.images:
+        outcome = intrinsics_from_images(cfg, args.images)
+    else:
+        if nominal:
+            print(f"no camera.K in {args.config}: planning with a nominal {args.hfov_deg:g} deg "
+                  "field of view (--hfov-deg)", file=sys.stderr)
+
+        def on_event(ev) -> None:
+            if ev.kind in ("step", "pose", "log", "error") or ev.data.get("found") is False:
+                print(f"{ev.kind:>9}: {ev.message}", file=sys.stderr)
+
+        outcome = run_intrinsics(cfg, text, out_dir=args.out, n_views=args.n_views,
+                                 on_event=on_event)
+    if outcome.report is None:
+        print(f"handeye: intrinsics failed: {outcome.error}", file=sys.stderr)
+        if outcome.mcap_path:
+            print(f"handeye: every captured frame is in {outcome.mcap_path}", file=sys.stderr)
+        return 1
+    files = write_intrinsics_files(outcome, args.out, cfg)
+    if args.json:
+        print(_dump(outcome_json(outcome, files)))
+        return 0
+    print(intrinsics_summary(outcome))
+    for kind, path in files.items():
+        print(f"{kind}: {path}")
+    print(Path(files["config_camera_block"]).read_text(), end="")
+    return 0
+
+
+def _add_intrinsics_parser(sub) -> None:
+    s = sub.add_parser("intrinsics", help="calibrate the camera's intrinsics: the arm shows the "
+                                          "target over the whole image, or from --images")
+    s.add_argument("--config", required=True, help="cell config YAML (camera.K may be absent)")
+    s.add_argument("--images", metavar="DIR", help="fit to the images of this folder instead "
+                                                   "of driving the arm")
+    s.add_argument("--out", default="intrinsics", help="folder for the camera files and the "
+                                                       "MCAP log (default: intrinsics)")
+    s.add_argument("--n-views", type=int, default=20, help="views to plan (default 20)")
+    s.add_argument("--hfov-deg", type=float, default=60.0,
+                   help="horizontal field of view to plan with when the config has no camera.K")
+    s.add_argument("--json", action="store_true", help="print the result as JSON")
+    s.set_defaults(func=cmd_intrinsics)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="handeye",
@@ -424,6 +480,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=None)
     _add_target_parser(sub)
     _add_cameras_parser(sub)
+    _add_intrinsics_parser(sub)
     return p
 
 

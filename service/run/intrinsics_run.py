@@ -1,0 +1,332 @@
+"""``handeye intrinsics``: calibrate the camera itself, arm-driven or from images.
+
+Arm-driven (:func:`run_intrinsics`): the run connects like a calibration
+(:class:`service.run.runner._Run`: the same safety-checked moves, frame
+checks and MCAP log), takes the bootstrap views at home for a rough
+camera/target pose, plans views of the target over the whole image
+(:mod:`planner.intrinsics_views`: corners and borders, three distances,
+tilts about both image axes), keeps those with an inverse-kinematics
+solution inside the envelope whose joint-space legs pass
+:func:`planner.safety.check_path`, visits them in a short tour, and fits the
+camera model to every view (:func:`solver.intrinsics_report.calibrate_intrinsics`).
+
+From images (:func:`intrinsics_from_images`): the same fit on a folder of
+images taken by hand.
+
+The camera's ``K`` is not needed: without one in the config, a nominal
+pinhole with the horizontal field of view ``hfov_deg`` is used for planning
+(:func:`load_intrinsics_config`); the fit never starts from it.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+
+from planner.intrinsics_views import intrinsics_view_candidates, select_views
+from planner.kinematics import ik_nearest
+from planner.ordering import order_tour, travel_time_matrix
+from planner.safety import check_path
+from service.camera.base import CameraError
+from service.camera.folder import _natural_key
+from service.config import CellConfig, ConfigError, parse_config
+from service.log.recording import RunRecorder
+from service.robot.base import ProtectiveStop, RobotError
+from service.run.events import EventSink
+from service.run.runner import VERSION, RunCancelledError, RunOptions, _Run
+from service.run.simcell import SimCellError
+from solver.detection import detect_target_with_reason
+from solver.intrinsics_report import IntrinsicsReport, calibrate_intrinsics
+from solver.problem import CalibrationError, Detection
+from solver.transforms import Array, invert_transform
+
+DEFAULT_HFOV_DEG = 60.0
+DEFAULT_N_VIEWS = 20
+IMAGE_PATTERNS = ("*.png", "*.jpg", "*.jpeg", "*.bmp", "*.tif", "*.tiff")
+
+
+@dataclass
+class IntrinsicsOutcome:
+    """What ``handeye intrinsics`` found.
+
+    ``report`` is None when the fit failed (``error`` says why); ``views``
+    names each image/station with its detection (None: not found, with the
+    reason in ``reasons``).
+    """
+
+    report: IntrinsicsReport | None
+    views: list[str]
+    detections: list[Detection | None]
+    reasons: list[str]
+    mcap_path: str | None = None
+    error: str | None = None
+    planned: int = 0
+    notes: list[str] = field(default_factory=list)
+
+
+def load_intrinsics_config(path: str | Path, hfov_deg: float = DEFAULT_HFOV_DEG
+                           ) -> tuple[CellConfig, str, bool]:
+    """The cell config for an intrinsics run, its text, and whether ``K`` was
+    made up (a nominal pinhole of ``hfov_deg``, used for planning only)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such config file") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError:
+        raise ConfigError(f"{path}: not valid YAML") from None
+    nominal = False
+    camera = data.get("camera") if isinstance(data, dict) else None
+    if isinstance(camera, dict) and camera.get("K") is None and not camera.get(
+        "intrinsics_file"
+    ):
+        try:
+            w, h = float(camera["width"]), float(camera["height"])
+        except (KeyError, TypeError, ValueError):
+            raise ConfigError(f"{path}: camera.width/height: required numbers") from None
+        f = 0.5 * w / np.tan(np.radians(hfov_deg) / 2)
+        camera = {**camera, "K": [[f, 0.0, (w - 1) / 2], [0.0, f, (h - 1) / 2], [0, 0, 1]]}
+        data = {**data, "camera": camera}
+        nominal = True
+    return parse_config(data, source=str(path), base_dir=path.parent), text, nominal
+
+
+def intrinsics_from_images(config: CellConfig, folder: str | Path) -> IntrinsicsOutcome:
+    """Detect the config's target in every image of ``folder`` and fit the
+    camera model (images of another size than camera.width/height are refused)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ConfigError(f"--images {folder}: not a folder")
+    files = sorted({p for pat in IMAGE_PATTERNS for p in folder.glob(pat)}, key=_natural_key)
+    if not files:
+        raise ConfigError(f"--images {folder}: no images ({', '.join(IMAGE_PATTERNS)})")
+    spec = config.target.spec()
+    w, h = config.camera.width, config.camera.height
+    dets, reasons = [], []
+    for p in files:
+        image = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        if image is None:
+            dets.append(None)
+            reasons.append("not a readable image")
+            continue
+        if image.shape[1] != w or image.shape[0] != h:
+            raise ConfigError(f"{p}: {image.shape[1]}x{image.shape[0]} image but "
+                              f"camera.width/height are {w}x{h}")
+        det, reason = detect_target_with_reason(image, spec)
+        dets.append(det)
+        reasons.append(reason)
+    return _fit(config, [p.name for p in files], dets, reasons)
+
+
+def _fit(config: CellConfig, views: list[str], dets: list[Detection | None],
+         reasons: list[str], **kw) -> IntrinsicsOutcome:
+    c = config.camera
+    try:
+        report = calibrate_intrinsics(dets, c.width, c.height, c.distortion_model)
+    except CalibrationError as e:
+        return IntrinsicsOutcome(None, views, dets, reasons, error=str(e), **kw)
+    return IntrinsicsOutcome(report, views, dets, reasons, **kw)
+
+
+class _IntrinsicsRun(_Run):
+    """The arm-driven intrinsics run on the calibration run's machinery."""
+
+    def plan_views(self, X: Array, Y: Array, n_views: int, tilt_deg: float,
+                   margin_px: float) -> list[tuple[str, Array]]:
+        lo, hi = self.config.plan.distance_band_m
+        candidates = intrinsics_view_candidates(
+            self.intrinsics, self.spec, (lo, 0.5 * (lo + hi), hi), tilt_deg, margin_px)
+        feasible, qs = [], []
+        for v in candidates:
+            M = X @ v.T_camera_target @ invert_transform(Y)
+            T_base_flange = M if self.config.setup == "eye_to_hand" else invert_transform(M)
+            q = ik_nearest(self.model, T_base_flange, self.q_home)
+            if q is None or self._static_check(q) is not None:
+                continue
+            feasible.append(v)
+            qs.append(q)
+        chosen = select_views(feasible, self.intrinsics, n_views)
+        index = {id(v): k for k, v in enumerate(feasible)}
+        q_chosen = [qs[index[id(v)]] for v in chosen]
+        self.emit("log", f"intrinsics plan: {len(chosen)} views chosen from {len(feasible)} "
+                  f"reachable of {len(candidates)} candidates")
+        if not chosen:
+            return []
+        nodes = np.vstack([self.q_home, *q_chosen])
+        tour = order_tour(travel_time_matrix(self.model, nodes))
+        out, q_prev = [], self.q_home
+        for node in tour[1:]:
+            q = nodes[node]
+            v = chosen[node - 1]
+            if check_path(self.model, q_prev, q, self.q_home, self.envelope,
+                          T_base_camera=self._camera_in_base_estimate()) is not None:
+                continue
+            out.append((f"view {len(out) + 1} ({v.tilt}, {v.distance_m:.2f} m)", q))
+            q_prev = q
+        if out and check_path(self.model, q_prev, self.q_home, self.q_home, self.envelope,
+                              T_base_camera=self._camera_in_base_estimate()) is not None:
+            out.pop()
+        return out
+
+    def run_intrinsics(self, n_views: int, tilt_deg: float, margin_px: float
+                       ) -> IntrinsicsOutcome:
+        self.out_dir = Path(self.options.out_dir or self.config.output.dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S_%fZ")
+        mcap_path = self.out_dir / f"run-{stamp}-intrinsics.mcap"
+        self.recorder = RunRecorder(
+            mcap_path, config_text=self.config_text, software_version=VERSION,
+            metadata={"mode": "intrinsics", "setup": self.config.setup,
+                      "robot_model": self.config.robot.model},
+        )
+        planned = 0
+        try:
+            self.connect()
+            self.go_home()
+            X, Y = self.bootstrap()
+            self.X_guess, self.Y_guess = X, Y
+            self.set_step("plan", "planning views over the whole image")
+            views = self.plan_views(X, Y, n_views, tilt_deg, margin_px)
+            planned = len(views)
+            for k, (label, q) in enumerate(views):
+                self.step = "capture"
+                self.emit("pose", f"{label}: {k + 1} of {len(views)}", pose=k + 1,
+                          n_poses=len(views))
+                self.move(q, label)
+                self.capture(label)
+            self.set_step("home", "returning home")
+            self.move(self.q_home, "home")
+        except RunCancelledError:
+            self._stop_robot()
+            return self._outcome("cancelled by the operator", mcap_path, planned)
+        except ProtectiveStop as e:
+            return self._outcome(f"protective stop during {self.step}: {e}", mcap_path, planned)
+        except (RobotError, CameraError, CalibrationError, SimCellError, ValueError) as e:
+            self._stop_robot()
+            return self._outcome(f"{self.step}: {e}", mcap_path, planned)
+        finally:
+            self._close()
+        return self._outcome(None, mcap_path, planned)
+
+    def _outcome(self, error: str | None, mcap_path: Path, planned: int) -> IntrinsicsOutcome:
+        dets = [d for d, _ in self.captured.detections]
+        reasons = [r for _, r in self.captured.detections]
+        if error is not None:
+            return IntrinsicsOutcome(None, list(self.captured.labels), dets, reasons,
+                                     mcap_path=str(mcap_path), error=error, planned=planned)
+        return _fit(self.config, list(self.captured.labels), dets, reasons,
+                    mcap_path=str(mcap_path), planned=planned)
+
+
+def run_intrinsics(
+    config: CellConfig, config_text: str, out_dir: str | Path | None = None,
+    n_views: int = DEFAULT_N_VIEWS, tilt_deg: float = 30.0, margin_px: float = 20.0,
+    on_event: EventSink | None = None, cancel: threading.Event | None = None,
+) -> IntrinsicsOutcome:
+    """Drive the arm through views over the whole image and fit the camera.
+
+    Blocking. Every move is safety-checked before it starts (as in a
+    calibration run); ``cancel.set()`` stops the arm. The frames are logged to
+    an MCAP file in ``out_dir`` (default: the config's output.dir).
+    """
+    options = RunOptions(mode="intrinsics", out_dir=str(out_dir) if out_dir else None)
+    run = _IntrinsicsRun(config, config_text, options, on_event or (lambda ev: None),
+                         cancel or threading.Event())
+    return run.run_intrinsics(n_views, tilt_deg, margin_px)
+
+
+def write_intrinsics_files(outcome: IntrinsicsOutcome, out_dir: str | Path,
+                           config: CellConfig) -> dict[str, str]:
+    """Write the camera files and the coverage map of a fit into ``out_dir``.
+
+    Returns the paths by kind: ``ros_camera_info``, ``opencv_yaml``,
+    ``config_camera_block``, ``coverage_png``.
+    """
+    from service.camera_files import (
+        config_camera_block,
+        write_coverage_png,
+        write_opencv_yaml,
+        write_ros_camera_info,
+    )
+
+    report = outcome.report
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {
+        "ros_camera_info": out / "camera_info.yaml",
+        "opencv_yaml": out / "camera_opencv.yaml",
+        "config_camera_block": out / "camera_block.yaml",
+        "coverage_png": out / "coverage.png",
+    }
+    write_ros_camera_info(paths["ros_camera_info"], report.intrinsics)
+    write_opencv_yaml(paths["opencv_yaml"], report.intrinsics, report.rms_px)
+    base = config.camera.model_dump(exclude_unset=True, exclude_none=True)
+    paths["config_camera_block"].write_text(
+        yaml.safe_dump(config_camera_block(report.intrinsics, base), sort_keys=False,
+                       default_flow_style=None))
+    write_coverage_png(paths["coverage_png"], report,
+                       [d.corners_px for d in outcome.detections if d is not None])
+    return {k: str(v) for k, v in paths.items()}
+
+
+def intrinsics_summary(outcome: IntrinsicsOutcome) -> str:
+    """Per-view RMS, the coverage grid, every parameter with its 1-sigma."""
+    from solver.intrinsics_report import coverage_text
+
+    r = outcome.report
+    lines = [f"{'view':<34} {'features':>8} {'rms px':>8}"]
+    k = 0
+    for name, det, reason in zip(outcome.views, outcome.detections, outcome.reasons,
+                                 strict=True):
+        if det is None or len(det) < 6:
+            lines.append(f"{name:<34} {'-':>8} {'-':>8}  skipped: {reason or 'too few features'}")
+            continue
+        lines.append(f"{name:<34} {len(det):>8} {r.per_view_rms_px[k]:>8.3f}")
+        k += 1
+    K = r.intrinsics.K
+    s = r.sigma
+    lines += [
+        f"reprojection RMS {r.rms_px:.3f} px over {r.n_points} features in "
+        f"{len(r.per_view_rms_px)} views",
+        f"coverage ({r.coverage.shape[0]}x{r.coverage.shape[1]} cells, features in tens; "
+        f"{100 * r.covered_fraction():.0f} % of cells seen):",
+        *("  " + row for row in coverage_text(r.coverage).splitlines()),
+        "parameter      value        1-sigma",
+    ]
+    values = {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2]}
+    names = ["k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"]
+    if r.intrinsics.model == "fisheye":
+        names = ["k1", "k2", "k3", "k4"]
+    values.update(zip(names, np.ravel(r.intrinsics.dist), strict=False))
+    for name, v in values.items():
+        sig = s.get(name)
+        lines.append(f"  {name:<6} {v:>14.6g}  {'' if sig is None else f'{sig:.3g}'}")
+    return "\n".join(lines)
+
+
+def outcome_json(outcome: IntrinsicsOutcome, files: dict[str, str] | None = None) -> dict:
+    """The outcome as JSON-ready data."""
+    r = outcome.report
+    out: dict = {"views": outcome.views, "error": outcome.error, "mcap_path": outcome.mcap_path,
+                 "found": [d is not None for d in outcome.detections],
+                 "reasons": outcome.reasons, "files": files or {}}
+    if r is not None:
+        out.update({
+            "K": np.asarray(r.intrinsics.K).tolist(), "dist": np.ravel(r.intrinsics.dist).tolist(),
+            "width": r.intrinsics.width, "height": r.intrinsics.height,
+            "distortion_model": r.intrinsics.model, "rms_px": r.rms_px,
+            "per_view_rms_px": np.asarray(r.per_view_rms_px).tolist(), "sigma": r.sigma,
+            "coverage": np.asarray(r.coverage).tolist(),
+            "covered_fraction": r.covered_fraction(),
+        })
+    return out

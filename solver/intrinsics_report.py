@@ -1,0 +1,160 @@
+"""Camera intrinsics with their 1-sigma, per-view fit and image coverage.
+
+:func:`calibrate_intrinsics` fits ``K`` and the distortion to planar-target
+detections with ``cv2.calibrateCameraExtended`` (the plumb_bob and
+rational_polynomial models) and returns, besides the intrinsics, the 1-sigma
+of every parameter (OpenCV's ``stdDeviationsIntrinsics``, scaled by the
+residual), the RMS of each view and a coverage grid counting the features
+that fell in each cell of the image. :func:`distortion_difference_px`
+compares the distortion of two camera models in pixels over the image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from solver.intrinsics import estimate_intrinsics
+from solver.problem import CalibrationError, Detection, Intrinsics
+from solver.transforms import Array
+
+SIGMA_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+COVERAGE_GRID = (6, 8)
+_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+
+
+@dataclass
+class IntrinsicsReport:
+    """An intrinsics fit and how far it can be trusted.
+
+    Attributes
+    ----------
+    intrinsics : the fitted camera model.
+    rms_px : reprojection RMS over all features of all views [px].
+    per_view_rms_px : (V,) reprojection RMS of each view [px].
+    sigma : 1-sigma of each fitted parameter (``fx``, ``fy``, ``cx``, ``cy``
+        [px], distortion coefficients [-]), keyed by name.
+    coverage : (rows, cols) number of features seen in each image cell.
+    T_camera_target : per view, the (4, 4) target pose in the camera [m].
+    n_points : features used in all.
+    """
+
+    intrinsics: Intrinsics
+    rms_px: float
+    per_view_rms_px: Array
+    sigma: dict[str, float]
+    coverage: Array
+    T_camera_target: list[Array]
+    n_points: int
+
+    def covered_fraction(self) -> float:
+        """Share of coverage cells with at least one feature."""
+        return float(np.mean(self.coverage > 0))
+
+
+def coverage_grid(
+    corners_px: list[Array], width: int, height: int, shape: tuple[int, int] = COVERAGE_GRID
+) -> Array:
+    """(rows, cols) counts of the pixel positions (N, 2) of all views per image cell."""
+    rows, cols = shape
+    grid = np.zeros(shape, int)
+    for c in corners_px:
+        c = np.asarray(c, float).reshape(-1, 2)
+        i = np.clip((c[:, 1] / height * rows).astype(int), 0, rows - 1)
+        j = np.clip((c[:, 0] / width * cols).astype(int), 0, cols - 1)
+        np.add.at(grid, (i, j), 1)
+    return grid
+
+
+def coverage_text(coverage: Array) -> str:
+    """The coverage grid as text, one character per cell: ``.`` none, then
+    ``1``-``9`` features in tens (``9`` for 90 or more), top row first."""
+    def cell(n: int) -> str:
+        return "." if n == 0 else str(min(9, max(1, n // 10)))
+
+    return "\n".join("".join(cell(int(n)) for n in row) for row in np.asarray(coverage))
+
+
+def calibrate_intrinsics(
+    detections: list[Detection | None], width: int, height: int, model: str = "plumb_bob",
+    coverage_shape: tuple[int, int] = COVERAGE_GRID,
+) -> IntrinsicsReport:
+    """Fit the camera model to planar-target views and report its uncertainty.
+
+    Parameters
+    ----------
+    detections : one per view (None for a view without the target); at least
+        3 usable views.
+    width, height : image size [px].
+    model : ``plumb_bob``, ``rational_polynomial`` or ``fisheye`` (no sigma
+        for fisheye: OpenCV does not give one).
+
+    Raises
+    ------
+    CalibrationError
+        Too few usable views or a failed fit.
+    """
+    views = [d for d in detections if d is not None and len(d) >= 6]
+    estimate = estimate_intrinsics(views, width, height, model)
+    sigma: dict[str, float] = {}
+    if model != "fisheye":
+        obj = [np.asarray(d.points_target_m, np.float32).reshape(-1, 1, 3) for d in views]
+        img = [np.asarray(d.corners_px, np.float32).reshape(-1, 1, 2) for d in views]
+        flags = cv2.CALIB_RATIONAL_MODEL if model == "rational_polynomial" else 0
+        try:
+            _, _, _, _, _, std_intr, *_ = cv2.calibrateCameraExtended(
+                obj, img, (int(width), int(height)), None, None, flags=flags,
+                criteria=_CRITERIA,
+            )
+        except cv2.error as exc:
+            raise CalibrationError(f"intrinsics fit failed: {exc}") from exc
+        n_params = 4 + len(estimate.intrinsics.dist)
+        std = np.ravel(std_intr)[:n_params]
+        sigma = {name: float(s) for name, s in zip(SIGMA_NAMES, std, strict=False)}
+    return IntrinsicsReport(
+        intrinsics=estimate.intrinsics,
+        rms_px=estimate.rms_px,
+        per_view_rms_px=estimate.per_view_rms_px,
+        sigma=sigma,
+        coverage=coverage_grid([d.corners_px for d in views], width, height, coverage_shape),
+        T_camera_target=estimate.T_camera_target,
+        n_points=int(sum(len(d) for d in views)),
+    )
+
+
+def distortion_field_px(intrinsics: Intrinsics, normalised: Array) -> Array:
+    """Pixel displacement (N, 2) the distortion of ``intrinsics`` gives the
+    normalised image points (N, 2): distorted minus ideal projection."""
+    K = np.asarray(intrinsics.K, float)
+    x = np.column_stack([normalised, np.ones(len(normalised))]).reshape(-1, 1, 3)
+    zero = np.zeros(3)
+    if intrinsics.model == "fisheye":
+        d, _ = cv2.fisheye.projectPoints(x, zero, zero, K, np.ravel(intrinsics.dist)[:4])
+    else:
+        d, _ = cv2.projectPoints(x, zero, zero, K, np.ravel(intrinsics.dist))
+    ideal = normalised * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    return d.reshape(-1, 2) - ideal
+
+
+def distortion_difference_px(
+    estimate: Intrinsics, truth: Intrinsics, step_px: float = 16.0
+) -> float:
+    """Largest difference [px] between the distortion displacements of two
+    camera models over the image (a grid every ``step_px``, borders and
+    corners included), at the rays of ``truth``'s pixels."""
+    w, h = int(truth.width), int(truth.height)
+    us = np.linspace(0, w - 1, max(2, int(w / step_px) + 1))
+    vs = np.linspace(0, h - 1, max(2, int(h / step_px) + 1))
+    pix = np.stack(np.meshgrid(us, vs), axis=-1).reshape(-1, 2)
+    K = np.asarray(truth.K, float)
+    src = pix.reshape(-1, 1, 2).astype(np.float64)
+    if truth.model == "fisheye":
+        norm = cv2.fisheye.undistortPoints(src, K, np.ravel(truth.dist)[:4])
+    else:
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+        norm = cv2.undistortPoints(src, K, np.ravel(truth.dist), None, None, None, crit)
+    norm = norm.reshape(-1, 2)
+    diff = distortion_field_px(estimate, norm) - distortion_field_px(truth, norm)
+    return float(np.max(np.linalg.norm(diff, axis=1)))
