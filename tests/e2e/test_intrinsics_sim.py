@@ -1,0 +1,94 @@
+"""``handeye intrinsics`` arm-driven on the simulated cell: the real ur_rtde
+client drives the simulated controller over TCP, frames are rendered with
+blur and noise through the configured lens and detected with OpenCV. The
+rendering camera (camera.K/dist of configs/sim.yaml) is the truth the fit
+must recover; the fit itself never starts from it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from service.config import CameraConfig, parse_config
+from service.log.logreader import read_run
+from service.run.intrinsics_run import run_intrinsics, write_intrinsics_files
+from solver.intrinsics_report import distortion_difference_px
+from tests.service.sim_fixtures import free_loopback_host
+
+pytestmark = pytest.mark.slow
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+@pytest.fixture(scope="module")
+def sim_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("intrinsics")
+    doc = yaml.safe_load((CONFIGS / "sim.yaml").read_text())
+    doc["sim"]["time_scale"] = 20.0
+    doc["robot"]["host"] = free_loopback_host()
+    doc["output"]["dir"] = str(tmp / "runs")
+    cfg = parse_config(doc, source="sim.yaml")
+    truth = cfg.camera.intrinsics()
+    outcome = run_intrinsics(cfg, yaml.safe_dump(doc), out_dir=tmp / "runs", n_views=20)
+    files = write_intrinsics_files(outcome, tmp / "out", cfg) if outcome.report else {}
+    return cfg, truth, outcome, files
+
+
+def test_the_run_captures_every_planned_view(sim_run) -> None:
+    _, _, outcome, _ = sim_run
+    assert outcome.error is None
+    assert outcome.planned >= 15
+    assert all(d is not None for d in outcome.detections)
+
+
+def test_focal_lengths_and_principal_point_within_half_a_percent(sim_run) -> None:
+    _, truth, outcome, _ = sim_run
+    K, Kt = outcome.report.intrinsics.K, truth.K
+    assert K[0, 0] == pytest.approx(Kt[0, 0], rel=0.005)
+    assert K[1, 1] == pytest.approx(Kt[1, 1], rel=0.005)
+    assert abs(K[0, 2] - Kt[0, 2]) < 0.005 * Kt[0, 0]
+    assert abs(K[1, 2] - Kt[1, 2]) < 0.005 * Kt[1, 1]
+
+
+def test_distortion_within_a_tenth_of_a_pixel_over_the_whole_image(sim_run) -> None:
+    _, truth, outcome, _ = sim_run
+    assert distortion_difference_px(outcome.report.intrinsics, truth) < 0.1
+
+
+def test_features_reach_the_corners_and_borders_of_the_image(sim_run) -> None:
+    _, _, outcome, _ = sim_run
+    cov = outcome.report.coverage
+    assert cov[0, 0] > 0 and cov[0, -1] > 0 and cov[-1, 0] > 0 and cov[-1, -1] > 0
+    assert (cov[0] > 0).all() and (cov[-1] > 0).all()
+    assert (cov[:, 0] > 0).all() and (cov[:, -1] > 0).all()
+
+
+def test_every_parameter_has_a_finite_positive_sigma(sim_run) -> None:
+    _, _, outcome, _ = sim_run
+    sigma = outcome.report.sigma
+    assert set(sigma) == {"fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"}
+    assert all(np.isfinite(v) and v > 0 for v in sigma.values())
+
+
+def test_written_camera_files_give_back_the_fit(sim_run) -> None:
+    _, _, outcome, files = sim_run
+    K = outcome.report.intrinsics.K
+    ros = yaml.safe_load(Path(files["ros_camera_info"]).read_text())
+    assert np.allclose(np.reshape(ros["camera_matrix"]["data"], (3, 3)), K)
+    fs = cv2.FileStorage(files["opencv_yaml"], cv2.FILE_STORAGE_READ)
+    assert np.allclose(fs.getNode("camera_matrix").mat(), K)
+    fs.release()
+    block = yaml.safe_load(Path(files["config_camera_block"]).read_text())["camera"]
+    assert np.allclose(CameraConfig.model_validate(block).intrinsics().K, K, atol=1e-5)
+    assert cv2.imread(files["coverage_png"]) is not None
+
+
+def test_every_frame_is_in_the_run_log(sim_run) -> None:
+    _, _, outcome, _ = sim_run
+    log = read_run(outcome.mcap_path)
+    assert len(log.samples) == len(outcome.views)
+    assert log.metadata.get("mode") == "intrinsics"
