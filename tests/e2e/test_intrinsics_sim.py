@@ -6,6 +6,9 @@ must recover; the fit itself never starts from it."""
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -17,6 +20,7 @@ from service.config import CameraConfig, parse_config
 from service.log.logreader import read_run
 from service.run.intrinsics_run import run_intrinsics, write_intrinsics_files
 from solver.intrinsics_report import distortion_difference_px
+from solver.transforms import transform_error
 from tests.service.sim_fixtures import free_loopback_host
 
 pytestmark = pytest.mark.slow
@@ -38,6 +42,42 @@ def sim_run(tmp_path_factory):
     return cfg, truth, outcome, files
 
 
+def test_hand_eye_solved_with_the_fitted_intrinsics_is_within_1mm_and_a_tenth_degree(
+    sim_run, tmp_path,
+) -> None:
+    """A calibration run's data (frames of the true camera), solved with the
+    camera model the intrinsics step fitted instead of the true one."""
+    cfg, _, outcome, _ = sim_run
+    doc = yaml.safe_load((CONFIGS / "sim.yaml").read_text())
+    doc["sim"]["time_scale"] = 20.0
+    doc["robot"]["host"] = free_loopback_host()
+    config_path = tmp_path / "sim.yaml"
+    config_path.write_text(yaml.safe_dump(doc))
+
+    def cli(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "service.cli", *args], capture_output=True,
+                              text=True, timeout=280)
+
+    r = cli("calibrate", "--config", str(config_path), "--out", str(tmp_path / "runs"),
+            "--json", "--n-poses", "12")
+    assert r.returncode in (0, 3), r.stderr[-2000:]
+    ds = tmp_path / "dataset"
+    assert cli("export", json.loads(r.stdout)["mcap_path"], str(ds)).returncode == 0
+    meta = yaml.safe_load((ds / "dataset.yaml").read_text())
+    fitted = outcome.report.intrinsics
+    meta["camera"]["K"] = np.asarray(fitted.K).tolist()
+    meta["camera"]["dist"] = np.ravel(fitted.dist).tolist()
+    (ds / "dataset.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
+    r = cli("solve", str(ds), "--json", "--intrinsics", "keep")
+    assert r.returncode == 0, r.stderr[-2000:]
+    solved = json.loads(r.stdout)
+    X_true, Y_true = cfg.truth()
+    for T, truth in ((solved["T_base_camera"], X_true), (solved["T_flange_target"], Y_true)):
+        dr_deg, dt_mm = transform_error(np.asarray(T), truth)
+        print(f"hand-eye with fitted intrinsics: {dt_mm:.3f} mm, {dr_deg:.4f} deg")
+        assert dt_mm < 1.0 and dr_deg < 0.1
+
+
 def test_the_run_captures_every_planned_view(sim_run) -> None:
     _, _, outcome, _ = sim_run
     assert outcome.error is None
@@ -56,7 +96,12 @@ def test_focal_lengths_and_principal_point_within_half_a_percent(sim_run) -> Non
 
 def test_distortion_within_a_tenth_of_a_pixel_over_the_whole_image(sim_run) -> None:
     _, truth, outcome, _ = sim_run
-    assert distortion_difference_px(outcome.report.intrinsics, truth) < 0.1
+    K, Kt = outcome.report.intrinsics.K, truth.K
+    diff = distortion_difference_px(outcome.report.intrinsics, truth)
+    print(f"intrinsics: fx {K[0, 0] / Kt[0, 0] - 1:+.2e}, fy {K[1, 1] / Kt[1, 1] - 1:+.2e}, "
+          f"cx {K[0, 2] - Kt[0, 2]:+.3f} px, cy {K[1, 2] - Kt[1, 2]:+.3f} px, distortion "
+          f"{diff:.3f} px, rms {outcome.report.rms_px:.3f} px")
+    assert diff < 0.1
 
 
 def test_features_reach_the_corners_and_borders_of_the_image(sim_run) -> None:
