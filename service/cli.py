@@ -312,6 +312,126 @@ def cmd_sim_controller(args: argparse.Namespace, rest: list[str]) -> int:
     return sim_main(rest)
 
 
+# --- target -----------------------------------------------------------------
+def cmd_target(args: argparse.Namespace) -> int:
+    from service.target_print import (
+        TargetPrintError,
+        make_target_spec,
+        target_config_text,
+        write_target,
+    )
+
+    try:
+        spec = make_target_spec(
+            args.type, rows=args.rows, cols=args.cols, square_mm=args.square_mm,
+            marker_mm=args.marker_mm, dictionary=args.dict, tag_id=args.id,
+        )
+        layout = write_target(args.output, spec, args.paper)
+    except TargetPrintError as e:
+        raise UserError(str(e)) from None
+    except OSError as e:
+        raise UserError(f"-o {args.output}: cannot write: {e.strerror}") from None
+    sheet = f"{layout.paper.upper() if layout.paper != 'letter' else 'Letter'}"
+    print(f"wrote {args.output} ({sheet}{' landscape' if layout.landscape else ''}); "
+          "print it at 100 % and check the scale bar with a ruler", file=sys.stderr)
+    print("# the config's target block for this print:")
+    print(target_config_text(spec), end="")
+    return 0
+
+
+def _add_target_parser(sub) -> None:
+    s = sub.add_parser("target", help="write a printable calibration target (PDF or SVG) and "
+                                      "print its config block")
+    s.add_argument("--type", required=True, choices=["checkerboard", "charuco", "apriltag"])
+    s.add_argument("--rows", type=int, default=None,
+                   help="squares down (not inner corners; default 6)")
+    s.add_argument("--cols", type=int, default=None,
+                   help="squares across (default 9); checkerboard: one of rows/cols even")
+    s.add_argument("--square-mm", type=float, default=None, help="square side [mm] (default 20)")
+    s.add_argument("--marker-mm", type=float, default=None,
+                   help="ChArUco marker side (default 15) or AprilTag side, outer edge of the "
+                        "black border (default 120) [mm]")
+    s.add_argument("--dict", default=None,
+                   help="ChArUco dictionary (default DICT_5X5_100) or AprilTag family "
+                        "(default 36h11)")
+    s.add_argument("--id", type=int, default=None, help="AprilTag id (default 0)")
+    s.add_argument("--paper", default="a4", choices=["a4", "a3", "letter"])
+    s.add_argument("-o", "--output", required=True, help="file to write (.pdf or .svg)")
+    s.set_defaults(func=cmd_target)
+
+
+# --- cameras ----------------------------------------------------------------
+def cmd_cameras(args: argparse.Namespace) -> int:
+    from service.camera.discovery import list_cameras, listing_text
+
+    listing = list_cameras()
+    print(_dump(listing.to_dict()) if args.json else listing_text(listing))
+    return 0
+
+
+def _add_cameras_parser(sub) -> None:
+    s = sub.add_parser("cameras", help="list the UVC and GenICam cameras this machine sees, "
+                                       "with their modes")
+    s.add_argument("--json", action="store_true", help="print the listing as JSON")
+    s.set_defaults(func=cmd_cameras)
+
+
+# --- intrinsics -------------------------------------------------------------
+def cmd_intrinsics(args: argparse.Namespace) -> int:
+    from service.run.intrinsics_run import (
+        intrinsics_from_images,
+        intrinsics_summary,
+        load_intrinsics_config,
+        outcome_json,
+        run_intrinsics,
+        write_intrinsics_files,
+    )
+
+    cfg, text, nominal = load_intrinsics_config(args.config, args.hfov_deg)
+    if args.images:
+        outcome = intrinsics_from_images(cfg, args.images)
+    else:
+        if nominal:
+            print(f"no camera.K in {args.config}: planning with a nominal {args.hfov_deg:g} deg "
+                  "field of view (--hfov-deg)", file=sys.stderr)
+
+        def on_event(ev) -> None:
+            if ev.kind in ("step", "pose", "log", "error") or ev.data.get("found") is False:
+                print(f"{ev.kind:>9}: {ev.message}", file=sys.stderr)
+
+        outcome = run_intrinsics(cfg, text, out_dir=args.out, n_views=args.n_views,
+                                 on_event=on_event)
+    if outcome.report is None:
+        print(f"handeye: intrinsics failed: {outcome.error}", file=sys.stderr)
+        if outcome.mcap_path:
+            print(f"handeye: every captured frame is in {outcome.mcap_path}", file=sys.stderr)
+        return 1
+    files = write_intrinsics_files(outcome, args.out, cfg)
+    if args.json:
+        print(_dump(outcome_json(outcome, files)))
+        return 0
+    print(intrinsics_summary(outcome))
+    for kind, path in files.items():
+        print(f"{kind}: {path}")
+    print(Path(files["config_camera_block"]).read_text(), end="")
+    return 0
+
+
+def _add_intrinsics_parser(sub) -> None:
+    s = sub.add_parser("intrinsics", help="calibrate the camera's intrinsics: the arm shows the "
+                                          "target over the whole image, or from --images")
+    s.add_argument("--config", required=True, help="cell config YAML (camera.K may be absent)")
+    s.add_argument("--images", metavar="DIR", help="fit to the images of this folder instead "
+                                                   "of driving the arm")
+    s.add_argument("--out", default="intrinsics", help="folder for the camera files and the "
+                                                       "MCAP log (default: intrinsics)")
+    s.add_argument("--n-views", type=int, default=20, help="views to plan (default 20)")
+    s.add_argument("--hfov-deg", type=float, default=60.0,
+                   help="horizontal field of view to plan with when the config has no camera.K")
+    s.add_argument("--json", action="store_true", help="print the result as JSON")
+    s.set_defaults(func=cmd_intrinsics)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="handeye",
@@ -388,6 +508,9 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("sim-controller", add_help=False,
                        help="run the simulated UR controller (see handeye sim-controller -h)")
     s.set_defaults(func=None)
+    _add_target_parser(sub)
+    _add_cameras_parser(sub)
+    _add_intrinsics_parser(sub)
     return p
 
 
