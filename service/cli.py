@@ -7,6 +7,7 @@ the file, key or sample and exit 2; nothing prints a traceback for them.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import threading
@@ -14,7 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-EXIT_USER_ERROR = 2
+from service.exitcodes import ExitCode, for_run, help_epilog
+
+EXIT_USER_ERROR = ExitCode.INPUT_ERROR
 
 
 class UserError(Exception):
@@ -120,11 +123,7 @@ def _summary(out: dict, title: str) -> str:
         if label == "camera":
             lines.append(f"  ROS: {p['ros_static_transform_publisher']}")
     u, r = out["uncertainty"], out["residuals"]
-    lines.append(
-        f"uncertainty (1-sigma): camera {u['translation_mm_1sigma']:.3f} mm, "
-        f"{u['rotation_deg_1sigma']:.4f} deg; target {u['target_translation_mm_1sigma']:.3f} mm, "
-        f"{u['target_rotation_deg_1sigma']:.4f} deg"
-    )
+    lines += _uncertainty_lines(u)
     lines.append(
         f"residuals: reprojection RMS {r['reprojection_rms_px']:.3f} px, AX=ZB "
         f"{r['rotation_rms_deg']:.4f} deg / {r['translation_rms_mm']:.3f} mm RMS"
@@ -148,6 +147,27 @@ def _summary(out: dict, title: str) -> str:
     if out.get("mcap_path"):
         lines.append(f"log: {out['mcap_path']}")
     return "\n".join(lines)
+
+
+def _uncertainty_lines(u: dict) -> list[str]:
+    """The statistical 1-sigma (what acceptance judges) and the arm's accuracy beside it."""
+    stat = u.get("statistical") or {k: u[k] for k in (
+        "translation_mm_1sigma", "rotation_deg_1sigma", "target_translation_mm_1sigma",
+        "target_rotation_deg_1sigma")}
+    lines = [
+        f"uncertainty (1-sigma, statistical: from the data): camera "
+        f"{stat['translation_mm_1sigma']:.3f} mm, {stat['rotation_deg_1sigma']:.4f} deg; target "
+        f"{stat['target_translation_mm_1sigma']:.3f} mm, "
+        f"{stat['target_rotation_deg_1sigma']:.4f} deg"
+    ]
+    acc = u.get("robot_accuracy") or {}
+    if acc.get("mm", 0.0) > 0 or acc.get("deg", 0.0) > 0:
+        lines.append(
+            f"the arm's absolute accuracy (1-sigma, not seen by the data, not judged): "
+            f"{acc['mm']:g} mm, {acc['deg']:g} deg; combined camera "
+            f"{u['translation_mm_1sigma']:.3f} mm, {u['rotation_deg_1sigma']:.4f} deg"
+        )
+    return lines
 
 
 # --- plan -------------------------------------------------------------------
@@ -230,18 +250,15 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             print(text, file=sys.stderr)
 
     cancel = threading.Event()
-    try:
+    with _ctrl_c_cancels(cancel):
         outcome = run_calibration(cfg, config_text(args.config), opts, on_event, cancel)
-    except KeyboardInterrupt:
-        cancel.set()
-        raise
     if bar_state.get("bar") is not None:
         bar_state["bar"].close()
     if outcome.state != "succeeded":
         print(f"handeye: calibration {outcome.state}: {outcome.error}", file=sys.stderr)
         if outcome.mcap_path:
             print(f"handeye: every captured frame is in {outcome.mcap_path}", file=sys.stderr)
-        return 1
+        return for_run(outcome.state, outcome.failure, None, args.dry_run)
     res = outcome.result
     if args.json:
         print(_dump(res))
@@ -251,7 +268,32 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         print(f"log: {res['mcap_path']}")
     else:
         print(_summary(res, title=f"handeye calibrate {args.config}"))
-    return 0 if res.get("dry_run") or res.get("accepted") else 3
+    return for_run(outcome.state, None, bool(res.get("accepted")), bool(res.get("dry_run")))
+
+
+@contextlib.contextmanager
+def _ctrl_c_cancels(cancel: threading.Event):
+    """The first Ctrl-C (SIGINT) cancels the run like the API's cancel: the arm is stopped
+    within a control cycle and the run ends ``cancelled`` (exit 5) with every frame kept.
+    A second Ctrl-C interrupts at once."""
+    import signal
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_sigint(signum, frame) -> None:
+        if cancel.is_set():
+            raise KeyboardInterrupt
+        print("handeye: cancelling: stopping the arm (Ctrl-C again to interrupt at once)",
+              file=sys.stderr)
+        cancel.set()
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 # --- replay / export --------------------------------------------------------
@@ -267,7 +309,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             print(f"  {k}: {v}")
         for n in rep.notes:
             print(f"  note: {n}")
-    return 0 if rep.agree else 1
+    return ExitCode.SUCCESS if rep.agree else ExitCode.REPLAY_DIFFERS
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -291,12 +333,21 @@ def cmd_sim_controller(args: argparse.Namespace, rest: list[str]) -> int:
     return sim_main(rest)
 
 
+def _parser_with_exit_codes(**kw) -> argparse.ArgumentParser:
+    """A command's parser; its ``--help`` ends with the exit codes, the same for all."""
+    kw.setdefault("epilog", help_epilog())
+    kw.setdefault("formatter_class", argparse.RawDescriptionHelpFormatter)
+    return argparse.ArgumentParser(**kw)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="handeye",
         description="Camera-to-robot (hand-eye) calibration for Universal Robots arms.",
+        epilog=help_epilog(), formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND",
+                           parser_class=_parser_with_exit_codes)
 
     s = sub.add_parser("solve", help="solve a handeye-dataset/1 folder and print the result")
     s.add_argument("dataset", help="dataset folder (with dataset.yaml)")
@@ -371,13 +422,26 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     try:
-        return args.func(args)
+        return int(args.func(args))
     except _user_errors() as e:
         print(f"handeye: error: {e}", file=sys.stderr)
-        return EXIT_USER_ERROR
+        return ExitCode.INPUT_ERROR
     except KeyboardInterrupt:
-        print("handeye: interrupted", file=sys.stderr)
-        return 130
+        print("handeye: cancelled (interrupted)", file=sys.stderr)
+        return ExitCode.CANCELLED
+    except OSError as e:
+        print(f"handeye: error: {e}", file=sys.stderr)
+        return ExitCode.INPUT_ERROR
+    except Exception as e:  # noqa: BLE001 - a bug: one line, the traceback only on request
+        import os
+        import traceback
+
+        if os.environ.get("HANDEYE_DEBUG"):
+            traceback.print_exc()
+        print(f"handeye: internal error: {type(e).__name__}: {e} (a bug in handeye; "
+              "run with HANDEYE_DEBUG=1 for the traceback and please report it)",
+              file=sys.stderr)
+        return ExitCode.INTERNAL_ERROR
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ from service.config import CellConfig
 from service.formats import transform_formats
 from service.log.recording import RunRecorder
 from service.robot.base import ProtectiveStop, Robot, RobotError
+from service.run.acceptance import judge as judge_acceptance
 from service.run.cell import GuessErrors, envelope_of, intrinsics_of, plan_request, solve_options
 from service.run.events import Event, EventSink
 from service.run.pipeline import prepare, result_json, solve
@@ -75,6 +76,9 @@ class RunOutcome:
     mcap_path: str | None
     error: str | None
     plan: dict | None = None
+    # for a failed run, what failed: "input" (config, plan), "fault" (robot, camera, the
+    # cell's data) or "internal" (a bug); see service.exitcodes.for_run
+    failure: Literal["input", "fault", "internal"] | None = None
 
 
 @dataclass
@@ -390,22 +394,10 @@ class _Run:
         )
 
     def judge(self, result: dict) -> tuple[bool, list[str]]:
-        a = self.config.acceptance
-        why = []
-        u, r = result["uncertainty"], result["residuals"]
-        if u["rotation_deg_1sigma"] > a.max_rotation_deg_1sigma:
-            why.append(f"rotation 1-sigma {u['rotation_deg_1sigma']:.4f} deg exceeds "
-                       f"{a.max_rotation_deg_1sigma} deg")
-        if u["translation_mm_1sigma"] > a.max_translation_mm_1sigma:
-            why.append(f"translation 1-sigma {u['translation_mm_1sigma']:.3f} mm exceeds "
-                       f"{a.max_translation_mm_1sigma} mm")
-        if r["reprojection_rms_px"] > a.max_reprojection_rms_px:
-            why.append(f"reprojection RMS {r['reprojection_rms_px']:.3f} px exceeds "
-                       f"{a.max_reprojection_rms_px} px")
-        if len(result["samples_used"]) < a.min_samples:
-            why.append(f"only {len(result['samples_used'])} usable samples, "
-                       f"{a.min_samples} required")
-        return (not why), why
+        """Accepted and why, on the statistical 1-sigma (see :mod:`service.run.acceptance`)."""
+        verdict = judge_acceptance(result, self.config.acceptance)
+        result["acceptance"] = verdict.to_json_dict()
+        return verdict.accepted, verdict.why
 
     def solve_and_judge(self) -> dict:
         self.set_step("solve", "solving")
@@ -414,7 +406,7 @@ class _Run:
         out = result_json(res, prepared)
         ok, why = self.judge(out)
         out["accepted"] = ok
-        out["why"] = why if why else ["all acceptance limits met"]
+        out["why"] = why
         out["formats"] = transform_formats(out)
         x_name, y_name = unknown_names(self.config.setup)
         truth = self.config.truth()
@@ -506,15 +498,17 @@ class _Run:
         except ProtectiveStop as e:
             msg = f"protective stop during {self.step}: {e}; the arm is stopped, clear the " \
                   f"stop on the pendant before the next run"
-            return self._fail(msg, mcap_path, plan_json)
-        except (RobotError, CameraError, CalibrationError, PlanningError, SimCellError,
-                ValueError) as e:
+            return self._fail(msg, mcap_path, plan_json, "fault")
+        except (RobotError, CameraError, CalibrationError, SimCellError) as e:
             self._stop_robot()
-            return self._fail(f"{self.step}: {e}", mcap_path, plan_json)
+            return self._fail(f"{self.step}: {e}", mcap_path, plan_json, "fault")
+        except (PlanningError, ValueError) as e:
+            self._stop_robot()
+            return self._fail(f"{self.step}: {e}", mcap_path, plan_json, "input")
         except Exception as e:  # noqa: BLE001 - a run must end with a state, whatever broke
             self._stop_robot()
             return self._fail(f"{self.step}: unexpected {type(e).__name__}: {e}", mcap_path,
-                              plan_json)
+                              plan_json, "internal")
         finally:
             self._close()
 
@@ -543,9 +537,10 @@ class _Run:
                                         "mcap_path": str(mcap_path)},
                           str(mcap_path), None, plan_json)
 
-    def _fail(self, msg: str, mcap_path: Path, plan_json: dict | None) -> RunOutcome:
+    def _fail(self, msg: str, mcap_path: Path, plan_json: dict | None,
+              failure: Literal["input", "fault", "internal"] = "internal") -> RunOutcome:
         self.emit("error", msg, level="error")
-        return RunOutcome("failed", None, str(mcap_path), msg, plan_json)
+        return RunOutcome("failed", None, str(mcap_path), msg, plan_json, failure)
 
     def _stop_robot(self) -> None:
         if self.robot is not None:

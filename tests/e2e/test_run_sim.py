@@ -131,7 +131,7 @@ def test_replay_reports_altered_images(cli_run, tmp_path):
     rec.close()
     r = subprocess.run([sys.executable, "-m", "service.cli", "replay", str(altered), "--json"],
                        capture_output=True, text=True, timeout=200)
-    assert r.returncode == 1
+    assert r.returncode == 6  # ExitCode.REPLAY_DIFFERS
     rep = json.loads(r.stdout)
     assert rep["agree"] is False
     assert 3 in rep["differences"]["frames_with_moved_corners"]

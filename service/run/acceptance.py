@@ -1,0 +1,91 @@
+"""Judging a result against a cell's acceptance limits.
+
+The limits are judged on what the data can show: the **statistical** 1-sigma
+(from the scatter of the corners and the robot poses, ``uncertainty.statistical``
+of the result JSON). The arm's absolute accuracy (``robot.absolute_accuracy_*``)
+is a systematic error the data cannot see; it is reported beside the
+statistical figures (``uncertainty.robot_accuracy``, and the combined figures
+``uncertainty.rotation_deg_1sigma`` / ``translation_mm_1sigma``) but never
+judged: an accuracy at or above a limit would otherwise reject every run,
+however good its data (``configs/ur-cell.example.yaml`` gives 0.05 deg and
+accepts at most 0.05 deg).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+from service.config import AcceptanceConfig
+
+
+@dataclass
+class Verdict:
+    """Whether a result is accepted, why, and the figures that were judged.
+
+    Attributes
+    ----------
+    accepted : every limit met.
+    why : one reason per limit exceeded, or one line saying all were met.
+    rotation_deg_1sigma, translation_mm_1sigma : the judged statistical 1-sigma
+        of the camera pose [deg, mm] (largest axis).
+    robot_accuracy_deg, robot_accuracy_mm : the arm's absolute accuracy (1
+        sigma) reported beside them, not judged [deg, mm].
+    limits : the acceptance section applied.
+    """
+
+    accepted: bool
+    why: list[str]
+    rotation_deg_1sigma: float
+    translation_mm_1sigma: float
+    robot_accuracy_deg: float
+    robot_accuracy_mm: float
+    limits: dict = field(default_factory=dict)
+
+    def to_json_dict(self) -> dict:
+        """``{"accepted", "judged": "statistical", figures, "limits"}`` for the result JSON."""
+        d = asdict(self)
+        d.pop("why")
+        return {"judged": "statistical", **d}
+
+
+def statistical_sigma(result: dict) -> tuple[float, float]:
+    """The camera pose's statistical 1-sigma (rotation deg, translation mm) of a result JSON.
+
+    Results without the ``statistical`` split (none was added) carry only the
+    data's figures at the top level.
+    """
+    u = result["uncertainty"]
+    stat = u.get("statistical") or {}
+    return (float(stat.get("rotation_deg_1sigma", u["rotation_deg_1sigma"])),
+            float(stat.get("translation_mm_1sigma", u["translation_mm_1sigma"])))
+
+
+def judge(result: dict, limits: AcceptanceConfig) -> Verdict:
+    """Judge a result JSON (``HandEyeResult.to_json_dict`` form) against ``limits``.
+
+    The rotation and translation limits apply to the statistical 1-sigma of
+    the camera pose, the reprojection limit to the RMS over the used samples,
+    ``min_samples`` to the number of used samples.
+    """
+    rot, trans = statistical_sigma(result)
+    acc = result["uncertainty"].get("robot_accuracy") or {}
+    acc_deg, acc_mm = float(acc.get("deg", 0.0)), float(acc.get("mm", 0.0))
+    rms = float(result["residuals"]["reprojection_rms_px"])
+    used = len(result["samples_used"])
+    why = []
+    if not rot <= limits.max_rotation_deg_1sigma:
+        why.append(f"rotation 1-sigma {rot:.4f} deg (statistical) exceeds "
+                   f"{limits.max_rotation_deg_1sigma} deg")
+    if not trans <= limits.max_translation_mm_1sigma:
+        why.append(f"translation 1-sigma {trans:.3f} mm (statistical) exceeds "
+                   f"{limits.max_translation_mm_1sigma} mm")
+    if not rms <= limits.max_reprojection_rms_px:
+        why.append(f"reprojection RMS {rms:.3f} px exceeds {limits.max_reprojection_rms_px} px")
+    if used < limits.min_samples:
+        why.append(f"only {used} usable samples, {limits.min_samples} required")
+    accepted = not why
+    if accepted:
+        why = [f"all acceptance limits met: statistical 1-sigma {rot:.4f} deg, {trans:.3f} mm "
+               f"(the arm's absolute accuracy {acc_deg:g} deg, {acc_mm:g} mm is reported "
+               "beside it, not judged)"]
+    return Verdict(accepted, why, rot, trans, acc_deg, acc_mm, limits.model_dump())
