@@ -84,12 +84,22 @@ def _repeatability(args: argparse.Namespace, ds) -> float:
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
-    from service.dataset import load_dataset
-    from service.run.pipeline import detect_all, prepare, result_json, solve
+    from service.dataset import load_dataset, load_images
+    from service.run.pipeline import (
+        check_data,
+        check_solved,
+        detect_all,
+        mark_plausibility,
+        prepare,
+        result_json,
+        solve,
+    )
     from solver.calibrate import SolveOptions
+    from solver.plausibility import check_tcp_units
 
     ds = load_dataset(args.dataset)
-    images = [ds.image(i) for i in range(len(ds.samples))]
+    _refuse(ds.path, check_tcp_units(np.array([s.tcp_pose for s in ds.samples])))
+    images = load_images(ds)
     h, w = images[0].shape[:2]
     with _progress(len(images), "detecting", sys.stderr.isatty()) as bar:
         dets = detect_all(images, ds.target, progress=lambda k, n: bar.update(1))
@@ -97,17 +107,29 @@ def cmd_solve(args: argparse.Namespace) -> int:
         ds.setup, ds.target, ds.intrinsics, (ds.width or w, ds.height or h),
         [s.T_base_flange for s in ds.samples], dets, joints=[s.joints for s in ds.samples],
     )
+    data = check_data(prepared)
+    _refuse(ds.path, data.findings)
     result = solve(prepared, SolveOptions(refine_intrinsics=INTRINSICS_CHOICES[args.intrinsics],
                                           robot_accuracy_mm=args.robot_accuracy_mm,
                                           robot_accuracy_deg=args.robot_accuracy_deg,
                                           robot_repeatability_mm=_repeatability(args, ds),
                                           **ROBOT_PRIOR_CHOICES[args.robot_prior]))
     out = result_json(result, prepared)
+    mark_plausibility(out, check_solved(out, data))
     if args.json:
         print(_dump(out))
     else:
         print(_summary(out, title=f"handeye solve {ds.path.parent}"))
-    return 0
+    return ExitCode.NOT_ACCEPTED if out.get("accepted") is False else ExitCode.SUCCESS
+
+
+def _refuse(path: Path, findings: list) -> None:
+    """Raise the first ``error`` finding as a one-line UserError naming the file."""
+    from solver.plausibility import first_error
+
+    bad = first_error(findings)
+    if bad is not None:
+        raise UserError(f"{path}: {bad.message}")
 
 
 def _summary(out: dict, title: str) -> str:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -9,6 +10,7 @@ import cv2
 import numpy as np
 import yaml
 
+from solver.plausibility import check_camera_matrix
 from solver.problem import SETUPS, Intrinsics, TargetSpec
 from solver.transforms import Array, pose_to_transform, transform_to_pose
 
@@ -146,6 +148,9 @@ def load_dataset(folder: str | Path) -> Dataset:
         model = cam.get("distortion_model", "plumb_bob")
         if model not in ("plumb_bob", "rational_polynomial", "fisheye"):
             raise DatasetError(f"{src}: camera.distortion_model: unknown model {model!r}")
+        bad_k = check_camera_matrix(K, width, height)
+        if bad_k:
+            raise DatasetError(f"{src}: {bad_k[0].message}")
         intrinsics = Intrinsics(K=K, dist=dist, width=width, height=height, model=model)
     raw = _req(d, "samples", "", src)
     if not isinstance(raw, list) or not raw:
@@ -173,6 +178,45 @@ def load_dataset(folder: str | Path) -> Dataset:
         robot_repeatability_mm=repeatability,
         extra={k: v for k, v in d.items() if k not in ("samples",)},
     )
+
+
+def load_images(ds: Dataset) -> list[np.ndarray]:
+    """Every sample's image, checked as a set; DatasetError names the samples and the fix.
+
+    The images must all have one size, the size of ``camera.width/height``
+    when the dataset gives them (intrinsics are only valid at the size they
+    were calibrated for), and no two samples may be the same image (compared
+    by a hash of the decoded pixels, so a copy in another file is found too): a
+    repeated sample would count its corners twice and shrink the uncertainty.
+    """
+    images = [ds.image(i) for i in range(len(ds.samples))]
+    sizes = [(img.shape[1], img.shape[0]) for img in images]
+    w0, h0 = sizes[0]
+    for i, (w, h) in enumerate(sizes):
+        if (w, h) != (w0, h0):
+            raise DatasetError(f"{ds.path}: samples[{i}].image: images are {w}x{h} here but "
+                               f"{w0}x{h0} in samples[0]; a dataset is one camera at one size")
+    if ds.width is not None and ds.height is not None and (w0, h0) != (ds.width, ds.height):
+        fix = "give camera.width/height and camera.K for that size"
+        if ds.intrinsics is not None and abs(w0 * ds.height - h0 * ds.width) == 0:
+            fix += (f" (for the same lens at another resolution, fx, fy, cx, cy times "
+                    f"{w0 / ds.width:g})")
+        raise DatasetError(f"{ds.path}: camera.width: images are {w0}x{h0} but the camera is "
+                           f"{ds.width}x{ds.height}; {fix}")
+    seen: dict[str, int] = {}
+    pairs = []
+    for i, img in enumerate(images):
+        digest = hashlib.sha256(img.tobytes() + str(img.shape).encode()).hexdigest()
+        if digest in seen:
+            pairs.append((seen[digest], i))
+        else:
+            seen[digest] = i
+    if pairs:
+        a, b = pairs[0]
+        more = f" (and {len(pairs) - 1} more repeated samples)" if len(pairs) > 1 else ""
+        raise DatasetError(f"{ds.path}: samples[{b}].image: samples {a} and {b} are the same "
+                           f"image{more}; remove the repeated samples")
+    return images
 
 
 def _target_dict(spec: TargetSpec) -> dict:

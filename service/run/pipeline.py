@@ -14,6 +14,18 @@ import numpy as np
 from solver.calibrate import SolveOptions, calibrate
 from solver.detection import detect_target_with_reason
 from solver.intrinsics import estimate_intrinsics
+from solver.plausibility import (
+    Finding,
+    ScaleFit,
+    SetupCheck,
+    check_result,
+    check_setup,
+    check_target_scale,
+    check_tcp_units,
+    first_error,
+    target_scale,
+)
+from solver.pnp import solve_pnp
 from solver.problem import (
     CalibrationError,
     Detection,
@@ -112,4 +124,81 @@ def result_json(result: HandEyeResult, prepared: Prepared) -> dict:
     out["camera"]["estimated"] = prepared.intrinsics_estimated
     if prepared.intrinsics_rms_px is not None:
         out["camera"]["calibration_rms_px"] = prepared.intrinsics_rms_px
+    return out
+
+
+# --- plausibility -----------------------------------------------------------
+def _target_size(target: TargetSpec) -> tuple[str, float]:
+    """The dataset key and value [m] that sets the target's scale."""
+    if target.type == "apriltag":
+        return "target.size_m", float(target.size_m)
+    return "target.square_size_m", float(target.square_size_m)
+
+
+@dataclass
+class DataChecks:
+    """Plausibility of a prepared problem before it is solved.
+
+    ``findings`` holds :class:`solver.plausibility.Finding` objects; ``scale``
+    the target-size fit (None when too few samples had a target pose).
+    """
+
+    findings: list[Finding]
+    setup_check: SetupCheck | None = None
+    scale: ScaleFit | None = None
+
+
+def check_data(prepared: Prepared, tcp_poses: Sequence[Array] | None = None) -> DataChecks:
+    """The units of the robot poses, the setup and the target size, from the data itself.
+
+    Parameters
+    ----------
+    prepared : from :func:`prepare`.
+    tcp_poses : the UR poses ``[x, y, z, rx, ry, rz]`` as given (m, rad), checked
+        for other units before anything else (a rotation vector in degrees is
+        lost once it is a matrix).
+    """
+    findings: list[Finding] = []
+    if tcp_poses is not None:
+        findings += check_tcp_units(np.asarray(tcp_poses, dtype=float))
+        if first_error(findings):
+            return DataChecks(findings)
+    problem = prepared.problem
+    T_bf, C = [], []
+    for s in problem.samples:
+        try:
+            C.append(solve_pnp(s.detection, problem.intrinsics).T_camera_target)
+        except CalibrationError:
+            continue
+        T_bf.append(np.asarray(s.T_base_flange, dtype=float))
+    if len(C) < 3:
+        return DataChecks(findings)
+    sc = check_setup(problem.setup, T_bf, C)
+    findings += sc.findings
+    if first_error(findings):
+        return DataChecks(findings, sc)
+    scale = target_scale(problem.setup, T_bf, C, sc.declared.R_X, sc.declared.R_Y)
+    findings += check_target_scale(scale, *_target_size(problem.target))
+    return DataChecks(findings, sc, scale)
+
+
+def check_solved(out: dict, data: DataChecks) -> list[Finding]:
+    """Suspect findings of a result JSON plus the data's (NOT ACCEPTED when any)."""
+    from solver.problem import unknown_names
+
+    x_name, y_name = unknown_names(out["setup"])
+    cam = out["camera"]
+    found = check_result(out["setup"], np.asarray(out[x_name]), np.asarray(out[y_name]),
+                         out["residuals"]["reprojection_rms_px"],
+                         float(np.hypot(cam["width"], cam["height"])))
+    return [f for f in data.findings if f.severity == "suspect"] + found
+
+
+def mark_plausibility(out: dict, findings: list[Finding]) -> dict:
+    """Record the findings in a result JSON; any makes it NOT ACCEPTED with the reasons."""
+    out["plausibility"] = {"plausible": not findings,
+                           "findings": [f.to_json_dict() for f in findings]}
+    if findings:
+        out["accepted"] = False
+        out["why"] = [f.message for f in findings]
     return out
