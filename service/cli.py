@@ -115,12 +115,39 @@ def cmd_solve(args: argparse.Namespace) -> int:
                                           robot_repeatability_mm=_repeatability(args, ds),
                                           **ROBOT_PRIOR_CHOICES[args.robot_prior]))
     out = result_json(result, prepared)
+    out["ros_frames"] = _ros_frames(args).to_dict()
     mark_plausibility(out, check_solved(out, data))
     if args.json:
         print(_dump(out))
     else:
         print(_summary(out, title=f"handeye solve {ds.path.parent}"))
     return ExitCode.NOT_ACCEPTED if out.get("accepted") is False else ExitCode.SUCCESS
+
+
+def _add_ros_frame_flags(p: argparse.ArgumentParser) -> None:
+    from service.formats import RosFrames
+
+    d = RosFrames()
+    g = p.add_argument_group("ROS frame names (ur_description's by default; a config's "
+                             "output.ros_*_frame)")
+    for key, what in (("base", "the robot base: UR's Base frame"),
+                      ("flange", "the tool flange without TCP"),
+                      ("camera", "the camera's optical frame (z forward, x right, y down)"),
+                      ("target", "the calibration target")):
+        g.add_argument(f"--ros-{key}-frame", metavar="NAME", default=None,
+                       help=f"{what} (default: {getattr(d, key)})")
+
+
+def _ros_frames(args: argparse.Namespace, base=None):
+    """The ROS frame names: the flags given over ``base`` (default: ur_description's)."""
+    from dataclasses import replace
+
+    from service.formats import RosFrames
+
+    frames = base or RosFrames()
+    given = {k: getattr(args, f"ros_{k}_frame", None) for k in ("base", "flange", "camera",
+                                                               "target")}
+    return replace(frames, **{k: v for k, v in given.items() if v})
 
 
 def _refuse(path: Path, findings: list) -> None:
@@ -392,6 +419,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the arm's datasheet pose repeatability (ISO 9283, '±' mm): the robot "
                         "prior is not made tighter than it (default: the dataset's "
                         "robot.pose_repeatability_mm, else 0: not declared)")
+    _add_ros_frame_flags(s)
     s.set_defaults(func=cmd_solve)
 
     s = sub.add_parser("plan", help="plan calibration poses for a cell from its config")

@@ -170,8 +170,17 @@ class AcceptanceConfig(_Strict):
     min_samples: int = Field(8, ge=3)
 
 
+RosFrameName = Annotated[str, Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")]
+
+
 class OutputConfig(_Strict):
     dir: str = "runs"
+    # ROS frame names in the exports and the static transform line (ur_description's by
+    # default: base = the controller's Base, tool0 = the tool flange; see service.formats)
+    ros_base_frame: RosFrameName = "base"
+    ros_flange_frame: RosFrameName = "tool0"
+    ros_camera_frame: RosFrameName = "camera_optical_frame"
+    ros_target_frame: RosFrameName = "calibration_target"
 
 
 class VerifyConfig(_Strict):

@@ -23,7 +23,7 @@ from planner.plan import Plan, PlanningError, plan_poses
 from planner.safety import check_configuration
 from service.camera.base import Camera, CameraError, Frame, check_frame
 from service.config import CellConfig
-from service.formats import transform_formats
+from service.formats import ros_frames_from_config, transform_formats
 from service.log.recording import RunRecorder
 from service.robot.base import ProtectiveStop, Robot, RobotError
 from service.run.acceptance import judge as judge_acceptance
@@ -407,6 +407,7 @@ class _Run:
         ok, why = self.judge(out)
         out["accepted"] = ok
         out["why"] = why
+        out["ros_frames"] = ros_frames_from_config(self.config).to_dict()
         out["formats"] = transform_formats(out)
         x_name, y_name = unknown_names(self.config.setup)
         truth = self.config.truth()
