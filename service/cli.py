@@ -121,7 +121,81 @@ def cmd_solve(args: argparse.Namespace) -> int:
         print(_dump(out))
     else:
         print(_summary(out, title=f"handeye solve {ds.path.parent}"))
+    if args.export_dir:
+        import hashlib
+
+        _export(out, args.export_dir, force=False, config_sha256=None, source={
+            "dataset": str(ds.path),
+            "dataset_sha256": hashlib.sha256(ds.path.read_bytes()).hexdigest()})
     return ExitCode.NOT_ACCEPTED if out.get("accepted") is False else ExitCode.SUCCESS
+
+
+def _export(result: dict, folder: str, *, force: bool, config_sha256: str | None,
+            source: dict) -> bool:
+    """Write the exports of a result (not of a NOT ACCEPTED one unless forced)."""
+    from datetime import UTC, datetime
+
+    from service.formats import write_exports
+
+    if result.get("accepted") is False and not force:
+        print(f"handeye: no exports written: the result is NOT ACCEPTED "
+              f"({'; '.join(result.get('why') or [])})", file=sys.stderr)
+        return False
+    created = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+    paths = write_exports(result, folder, created_utc=created, config_sha256=config_sha256,
+                          source=source)
+    print("exports: " + ", ".join(str(p) for p in paths.values()), file=sys.stderr)
+    return True
+
+
+def cmd_export_result(args: argparse.Namespace) -> int:
+    """Exports of a result JSON file or of a run log's result."""
+    import hashlib
+
+    from service.formats import ros_frames_from_config, ros_frames_of
+
+    path = Path(args.result)
+    config_sha = None
+    base_frames = None
+    if path.suffix == ".mcap":
+        from service.config import parse_config
+        from service.log.logreader import read_run
+
+        log = read_run(path)
+        if not log.result:
+            raise UserError(f"{path}: the run logged no result (it did not finish the solve)")
+        result = log.result
+        if log.config_text:
+            config_sha = hashlib.sha256(log.config_text.encode()).hexdigest()
+            import yaml
+
+            try:
+                base_frames = ros_frames_from_config(
+                    parse_config(yaml.safe_load(log.config_text), source=f"{path}: config.yaml"))
+            except Exception:  # noqa: BLE001 - an old or foreign config: its stored names
+                base_frames = None
+    else:
+        try:
+            result = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise UserError(f"{path}: not a result JSON: {e.msg} at line {e.lineno}") from None
+    if not isinstance(result, dict) or "setup" not in result:
+        raise UserError(f"{path}: setup: not a handeye result (expected the JSON of "
+                        "handeye solve --json or handeye calibrate --json)")
+    from solver.problem import unknown_names
+
+    try:
+        x_name, y_name = unknown_names(result["setup"])
+    except ValueError as e:
+        raise UserError(f"{path}: setup: {e}") from None
+    for key in (x_name, y_name):
+        if key not in result:
+            raise UserError(f"{path}: {key}: required key is missing")
+    result["ros_frames"] = _ros_frames(args, base_frames or ros_frames_of(result)).to_dict()
+    source = {"result": str(path), "result_sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+    ok = _export(result, args.export_dir, force=args.force, config_sha256=config_sha,
+                 source=source)
+    return ExitCode.SUCCESS if ok else ExitCode.NOT_ACCEPTED
 
 
 def _add_ros_frame_flags(p: argparse.ArgumentParser) -> None:
@@ -419,8 +493,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the arm's datasheet pose repeatability (ISO 9283, '±' mm): the robot "
                         "prior is not made tighter than it (default: the dataset's "
                         "robot.pose_repeatability_mm, else 0: not declared)")
+    s.add_argument("--export-dir", metavar="DIR", default=None,
+                   help="also write the exports there (ROS 2 launch file, URDF joint, "
+                        "easy_handeye2 calibration, versioned JSON); not for a NOT ACCEPTED "
+                        "result")
     _add_ros_frame_flags(s)
     s.set_defaults(func=cmd_solve)
+
+    s = sub.add_parser("export-result",
+                       help="write a result's exports: ROS 2 launch file, URDF joint, "
+                            "easy_handeye2 calibration, versioned JSON")
+    s.add_argument("result", help="a result JSON (handeye solve/calibrate --json) or a run log "
+                                  "(.mcap, its logged result and config)")
+    s.add_argument("export_dir", help="folder to write the exports to")
+    s.add_argument("--force", action="store_true",
+                   help="export a NOT ACCEPTED result too")
+    _add_ros_frame_flags(s)
+    s.set_defaults(func=cmd_export_result)
 
     s = sub.add_parser("plan", help="plan calibration poses for a cell from its config")
     s.add_argument("--config", required=True, help="cell config YAML")

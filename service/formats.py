@@ -126,3 +126,279 @@ def result_pose_formats(result: dict, frames: RosFrames | None = None) -> dict:
 
 def format_matrix(T: Array, indent: str = "  ") -> str:
     return "\n".join(indent + " ".join(f"{v:11.6f}" for v in row) for row in np.asarray(T))
+
+
+# --- exports a ROS or UR user can paste -----------------------------------------
+EXPORT_SCHEMA = "handeye-calibration/1"
+EXPORT_SCHEMA_VERSION = 1
+
+NOISE_KEYS: dict[str, str] = {
+    "pixel_px": "estimated corner noise, 1-sigma per image coordinate [px]",
+    "robot_rotation_deg": "estimated noise of the reported flange orientation, 1-sigma per "
+                          "axis [deg]",
+    "robot_translation_mm": "estimated noise of the reported flange position, 1-sigma per "
+                            "axis [mm]",
+    "variance_factor": "a-posteriori variance factor of the final fit: whitened residual "
+                       "square sum over degrees of freedom (about 1 when the noise model fits) "
+                       "[1]",
+    "robot_prior_factor": "multiplier of the estimated robot noise the solve used as the "
+                          "prior on the reported flange poses (0: poses taken as exact) [1]",
+    "robot_prior_specification_p": "p-value of the test that the chosen robot prior is no "
+                                   "worse a model than the estimated one [1]",
+    "cv_rms_px_prior_*": "held-out reprojection RMS with the robot prior factor * (the "
+                         "candidates the prior was chosen from) [px]",
+    "intrinsics_refined": "1 when the camera intrinsics were refined jointly, 0 when kept [1]",
+    "intrinsics_likelihood_ratio": "drop of the fit's whitened square sum when the intrinsics "
+                                   "are refined, in units of its variance factor (chi-square "
+                                   "with one degree of freedom per intrinsic parameter when "
+                                   "the given intrinsics are right) [1]",
+    "cv_rms_px_intrinsics_*": "held-out reprojection RMS with the given (*=given) or refined "
+                              "(*=refined) intrinsics [px]",
+}
+"""What every key of a result's ``noise`` means (``*``: any suffix)."""
+
+UNITS = {
+    "translation": "m (matrix, translation_m, ur_pose x y z)",
+    "rotation": "rad (ur_pose rx ry rz: rotation vector; urdf rpy: fixed-axis roll about x, "
+                "pitch about y, yaw about z); quaternion_xyzw unit-less",
+    "uncertainty": "1-sigma, largest axis: *_deg degrees, *_mm millimetres",
+    "residuals": "*_px pixels, *_deg degrees, *_mm millimetres",
+    "intrinsics": "K and image size in pixels, dist OpenCV order",
+}
+
+
+def noise_documentation(noise: dict) -> dict[str, str]:
+    """``{key: meaning}`` for every key of a result's ``noise``; KeyError names an unknown one."""
+    out = {}
+    for key in noise:
+        doc = NOISE_KEYS.get(key) or next(
+            (d for pat, d in NOISE_KEYS.items()
+             if pat.endswith("*") and key.startswith(pat[:-1])), None)
+        if doc is None:
+            raise KeyError(f"noise key {key!r} is not documented in service.formats.NOISE_KEYS")
+        out[key] = doc
+    return out
+
+
+def software_version() -> str:
+    """The installed handeye version."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("handeye")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def urdf_rpy(R: Array) -> tuple[float, float, float]:
+    """URDF ``rpy`` of a rotation: ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)`` [rad]."""
+    from scipy.spatial.transform import Rotation
+
+    r, p, y = Rotation.from_matrix(np.asarray(R, dtype=float)).as_euler("xyz")
+    return float(r), float(p), float(y)
+
+
+def _camera_pose(result: dict, frames: RosFrames) -> tuple[str, Array, str, str]:
+    x_name, _ = unknown_names(result["setup"])
+    parent = mount_frames(result["setup"])[0]
+    return x_name, np.asarray(result[x_name], dtype=float), frames.name(parent), frames.camera
+
+
+def ros2_launch_file(result: dict, frames: RosFrames | None = None, note: str = "") -> str:
+    """A ROS 2 Python launch file publishing the camera pose with ``static_transform_publisher``."""
+    f = frames or ros_frames_of(result)
+    x_name, T, parent, child = _camera_pose(result, f)
+    w, x, y, z = quat_from_matrix(T[:3, :3])
+    args = []
+    for flag, v in (("--x", T[0, 3]), ("--y", T[1, 3]), ("--z", T[2, 3]), ("--qx", x),
+                    ("--qy", y), ("--qz", z), ("--qw", w)):
+        args += [flag, f"{v:.9f}"]
+    args += ["--frame-id", parent, "--child-frame-id", child]
+    arg_lines = "".join(f"                {a!r}, {b!r},\n" for a, b in zip(args[::2], args[1::2],
+                                                                         strict=True))
+    return (
+        f'"""The hand-eye calibration: {x_name} ({parent} -> {child}), from handeye.\n\n'
+        f"{note}Run: ros2 launch ./handeye_calibration.launch.py\n"
+        '"""\n\n'
+        "from launch import LaunchDescription\n"
+        "from launch_ros.actions import Node\n\n\n"
+        "def generate_launch_description():\n"
+        "    return LaunchDescription([\n"
+        "        Node(\n"
+        "            package='tf2_ros',\n"
+        "            executable='static_transform_publisher',\n"
+        f"            name={'handeye_' + child + '_tf'!r},\n"
+        "            arguments=[\n"
+        f"{arg_lines}"
+        "            ],\n"
+        "        ),\n"
+        "    ])\n"
+    )
+
+
+def urdf_snippet(result: dict, frames: RosFrames | None = None, note: str = "") -> str:
+    """A URDF fixed joint (and the camera's link) to paste into the robot's description."""
+    from xml.sax.saxutils import escape, quoteattr
+
+    f = frames or ros_frames_of(result)
+    x_name, T, parent, child = _camera_pose(result, f)
+    xyz = " ".join(f"{v:.9f}" for v in T[:3, 3])
+    rpy = " ".join(f"{v:.9f}" for v in urdf_rpy(T[:3, :3]))
+    return (
+        '<?xml version="1.0"?>\n'
+        f"<!-- The hand-eye calibration: {escape(x_name)}, from handeye. {escape(note)}".rstrip()
+        + "\n"
+        "     Paste the link and the joint into your robot description. If your camera's own\n"
+        f"     description already defines {escape(child)}, attach its root link instead\n"
+        "     (origin = this pose times the inverse of root -> optical frame). -->\n"
+        f'<robot name="handeye_calibration">\n'
+        f"  <link name={quoteattr(child)}/>\n"
+        f"  <joint name={quoteattr(parent + '_to_' + child)} type=\"fixed\">\n"
+        f"    <parent link={quoteattr(parent)}/>\n"
+        f"    <child link={quoteattr(child)}/>\n"
+        f'    <origin xyz="{xyz}" rpy="{rpy}"/>\n'
+        "  </joint>\n"
+        "</robot>\n"
+    )
+
+
+def easy_handeye2_calibration(result: dict, name: str = "handeye_calibration",
+                              frames: RosFrames | None = None) -> dict:
+    """easy_handeye2's calibration (``easy_handeye2_msgs/HandeyeCalibration`` as YAML).
+
+    The fields and their order are the message's; ``transform`` is the pose of
+    ``tracking_base_frame`` (the camera) in ``robot_effector_frame`` (eye_in_hand)
+    or ``robot_base_frame`` (``eye_on_base``, easy_handeye2's name for eye-to-hand),
+    which easy_handeye2's publisher sends as the static transform between them.
+    """
+    f = frames or ros_frames_of(result)
+    _, T, _, _ = _camera_pose(result, f)
+    w, x, y, z = quat_from_matrix(T[:3, :3])
+    kind = "eye_in_hand" if result["setup"] == "eye_in_hand" else "eye_on_base"
+    return {
+        "parameters": {
+            "name": name,
+            "calibration_type": kind,
+            "robot_base_frame": f.base,
+            "robot_effector_frame": f.flange,
+            "tracking_base_frame": f.camera,
+            "tracking_marker_frame": f.target,
+            "freehand_robot_movement": False,
+            "move_group_namespace": "/",
+            "move_group": "manipulator",
+        },
+        "transform": {
+            "translation": {"x": float(T[0, 3]), "y": float(T[1, 3]), "z": float(T[2, 3])},
+            "rotation": {"x": float(x), "y": float(y), "z": float(z), "w": float(w)},
+        },
+    }
+
+
+def _pose_block(name: str, T: Array, parent: str, child: str, frames: RosFrames) -> dict:
+    w, x, y, z = quat_from_matrix(T[:3, :3])
+    return {
+        "name": name, "parent_frame": parent, "child_frame": child,
+        "ros_parent_frame": frames.name(parent), "ros_child_frame": frames.name(child),
+        "matrix": T.tolist(), "translation_m": T[:3, 3].tolist(),
+        "quaternion_xyzw": [float(x), float(y), float(z), float(w)],
+        "ur_pose": [float(v) for v in transform_to_pose(T)],
+        "urdf_rpy": list(urdf_rpy(T[:3, :3])),
+    }
+
+
+def versioned_json(result: dict, *, frames: RosFrames | None = None,
+                   created_utc: str, config_sha256: str | None = None,
+                   source: dict | None = None) -> dict:
+    """The calibration as a self-describing JSON (schema ``handeye-calibration/1``).
+
+    Parameters
+    ----------
+    result : a result JSON of ``handeye solve`` or of a run.
+    created_utc : ISO 8601 time of the export.
+    config_sha256 : SHA-256 of the cell config text the run used (None for a dataset).
+    source : where the result came from, e.g. ``{"dataset": ..., "dataset_sha256": ...}``.
+    """
+    f = frames or ros_frames_of(result)
+    x_name, y_name = unknown_names(result["setup"])
+    cam_parent, tgt_parent = mount_frames(result["setup"])
+    noise = dict(result.get("noise") or {})
+    return {
+        "schema": EXPORT_SCHEMA,
+        "schema_version": EXPORT_SCHEMA_VERSION,
+        "created_utc": created_utc,
+        "software": {"name": "handeye", "version": software_version()},
+        "config_sha256": config_sha256,
+        "source": source or {},
+        "units": UNITS,
+        "conventions": {"T_a_b": "pose of frame b in frame a: p_a = T_a_b @ p_b",
+                        "camera_frame": "optical: z forward, x right, y down"},
+        "setup": result["setup"],
+        "ros_frames": f.to_dict(),
+        "camera_pose": _pose_block(x_name, np.asarray(result[x_name], float), cam_parent,
+                                   "camera", f),
+        "target_pose": _pose_block(y_name, np.asarray(result[y_name], float), tgt_parent,
+                                   "target", f),
+        "intrinsics": result.get("camera"),
+        "uncertainty": result.get("uncertainty"),
+        "residuals": result.get("residuals"),
+        "accepted": result.get("accepted"),
+        "why": result.get("why"),
+        "acceptance": result.get("acceptance"),
+        "plausibility": result.get("plausibility"),
+        "samples_used": result.get("samples_used"),
+        "samples_rejected": result.get("samples_rejected"),
+        "method": result.get("method"),
+        "noise": noise,
+        "noise_documentation": noise_documentation(noise),
+    }
+
+
+def _finite_or_null(v):
+    """NaN and infinities as JSON null (strict JSON for other tools)."""
+    if isinstance(v, dict):
+        return {k: _finite_or_null(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_finite_or_null(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _finite_or_null(v.tolist())
+    if isinstance(v, float | np.floating):
+        return float(v) if np.isfinite(v) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    return v
+
+
+EXPORT_FILES = {
+    "ros2_launch": "handeye_calibration.launch.py",
+    "urdf": "handeye_calibration.urdf",
+    "easy_handeye2": "handeye_calibration.calib",
+    "json": "handeye_calibration.json",
+}
+
+
+def write_exports(result: dict, folder, *, frames: RosFrames | None = None,
+                  created_utc: str, config_sha256: str | None = None,
+                  source: dict | None = None) -> dict[str, object]:
+    """Write the four exports of :data:`EXPORT_FILES` into ``folder``; their paths by kind."""
+    import json
+    from pathlib import Path
+
+    import yaml
+
+    f = frames or ros_frames_of(result)
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    note = f"Exported {created_utc} by handeye {software_version()}."
+    paths = {k: folder / v for k, v in EXPORT_FILES.items()}
+    paths["ros2_launch"].write_text(ros2_launch_file(result, f, note=note + "\n"))
+    paths["urdf"].write_text(urdf_snippet(result, f, note=note))
+    calib = easy_handeye2_calibration(result, "handeye_calibration", f)
+    paths["easy_handeye2"].write_text(
+        f"# easy_handeye2 calibration. {note}\n"
+        "# Copy to ~/.ros2/easy_handeye2/calibrations/ and publish it with\n"
+        "#   ros2 launch easy_handeye2 publish.launch.py name:=handeye_calibration\n"
+        + yaml.safe_dump(calib, sort_keys=False, default_flow_style=False))
+    doc = versioned_json(result, frames=f, created_utc=created_utc,
+                         config_sha256=config_sha256, source=source)
+    paths["json"].write_text(json.dumps(_finite_or_null(doc), indent=2, allow_nan=False) + "\n")
+    return paths

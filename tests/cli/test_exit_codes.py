@@ -19,7 +19,7 @@ from tests.service.sim_fixtures import free_loopback_host
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "configs"
-COMMANDS = ("solve", "plan", "calibrate", "replay", "export", "serve")
+COMMANDS = ("solve", "plan", "calibrate", "replay", "export", "export-result", "serve")
 
 
 def run(*args: str, timeout: float = 200) -> subprocess.CompletedProcess:
