@@ -188,9 +188,17 @@ def cmd_export_result(args: argparse.Namespace) -> int:
         x_name, y_name = unknown_names(result["setup"])
     except ValueError as e:
         raise UserError(f"{path}: setup: {e}") from None
+    from solver.transforms import is_rigid_transform
+
     for key in (x_name, y_name):
         if key not in result:
             raise UserError(f"{path}: {key}: required key is missing")
+        try:
+            rigid = is_rigid_transform(np.asarray(result[key], dtype=float), tol=1e-5)
+        except (TypeError, ValueError):
+            rigid = False
+        if not rigid:
+            raise UserError(f"{path}: {key}: expected a 4x4 rigid transform")
     result["ros_frames"] = _ros_frames(args, base_frames or ros_frames_of(result)).to_dict()
     source = {"result": str(path), "result_sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
     ok = _export(result, args.export_dir, force=args.force, config_sha256=config_sha,

@@ -130,7 +130,10 @@ def test_export_result_refuses_a_not_accepted_result_unless_forced(tmp_path):
 
 @pytest.mark.parametrize("content,key", [("{not json", "not a result JSON"),
                                          ('{"a": 1}', "setup: not a handeye result"),
-                                         ('{"setup": "eye_in_hand"}', "T_flange_camera")])
+                                         ('{"setup": "eye_in_hand"}', "T_flange_camera"),
+                                         ('{"setup": "eye_in_hand", "T_flange_camera": [1, 2],'
+                                          ' "T_base_target": 3}',
+                                          "T_flange_camera: expected a 4x4 rigid transform")])
 def test_export_result_of_a_bad_file_is_one_line_naming_it_exit_2(tmp_path, content, key):
     res = tmp_path / "result.json"
     res.write_text(content)
