@@ -77,6 +77,15 @@ def test_calibration_recovers_the_simulated_truth_within_3_sigma(cli_run):
     assert out["accepted"], out["why"]
 
 
+@pytest.mark.parametrize("name", sorted(p.name for p in CONFIGS.glob("*.yaml")))
+def test_the_good_simulated_run_passes_every_shipped_configs_acceptance_limits(cli_run, name):
+    from service.run.acceptance import judge
+
+    out, _, _ = cli_run
+    verdict = judge(out, load_config(CONFIGS / name).acceptance)
+    assert verdict.accepted, verdict.why
+
+
 def test_calibration_uses_at_least_twelve_planned_poses(cli_run):
     out, _, _ = cli_run
     assert out["plan"]["n_poses"] >= 12
