@@ -5,9 +5,9 @@
 built-in simulated cell; ``python3 dev.py test`` installs and runs the tests.
 Only Python 3.11 and pip are needed: every Python dependency comes from PyPI.
 On Debian, as root, it also apt-get installs the system packages the camera and
-target tests use (``DEBIAN_PACKAGES``: Aravis and its fake GigE Vision camera,
-pdftoppm, Chromium and its driver) and builds PyGObject into ``.venv``; under CI (``CI=true``) not being
-able to is an error.
+target and browser tests use (``DEBIAN_PACKAGES``: Aravis and its fake GigE
+Vision camera, pdftoppm, Chromium and its driver) and builds PyGObject into
+``.venv``; under CI (``CI=true``) not being able to is an error.
 """
 
 from __future__ import annotations

@@ -7,6 +7,7 @@ the file, key or sample and exit 2; nothing prints a traceback for them.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import threading
@@ -14,7 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-EXIT_USER_ERROR = 2
+from service.exitcodes import ExitCode, for_run, help_epilog
+
+EXIT_USER_ERROR = ExitCode.INPUT_ERROR
 
 
 class UserError(Exception):
@@ -82,12 +85,22 @@ def _repeatability(args: argparse.Namespace, ds) -> float:
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
-    from service.dataset import load_dataset
-    from service.run.pipeline import detect_all, prepare, result_json, solve
+    from service.dataset import load_dataset, load_images
+    from service.run.pipeline import (
+        check_data,
+        check_solved,
+        detect_all,
+        mark_plausibility,
+        prepare,
+        result_json,
+        solve,
+    )
     from solver.calibrate import SolveOptions
+    from solver.plausibility import check_tcp_units
 
     ds = load_dataset(args.dataset)
-    images = [ds.image(i) for i in range(len(ds.samples))]
+    _refuse(ds.path, check_tcp_units(np.array([s.tcp_pose for s in ds.samples])))
+    images = load_images(ds)
     h, w = images[0].shape[:2]
     with _progress(len(images), "detecting", sys.stderr.isatty()) as bar:
         dets = detect_all(images, ds.target, progress=lambda k, n: bar.update(1))
@@ -95,17 +108,138 @@ def cmd_solve(args: argparse.Namespace) -> int:
         ds.setup, ds.target, ds.intrinsics, (ds.width or w, ds.height or h),
         [s.T_base_flange for s in ds.samples], dets, joints=[s.joints for s in ds.samples],
     )
+    data = check_data(prepared)
+    _refuse(ds.path, data.findings)
     result = solve(prepared, SolveOptions(refine_intrinsics=INTRINSICS_CHOICES[args.intrinsics],
                                           robot_accuracy_mm=args.robot_accuracy_mm,
                                           robot_accuracy_deg=args.robot_accuracy_deg,
                                           robot_repeatability_mm=_repeatability(args, ds),
                                           **ROBOT_PRIOR_CHOICES[args.robot_prior]))
     out = result_json(result, prepared)
+    out["ros_frames"] = _ros_frames(args).to_dict()
+    mark_plausibility(out, check_solved(out, data))
     if args.json:
         print(_dump(out))
     else:
         print(_summary(out, title=f"handeye solve {ds.path.parent}"))
-    return 0
+    if args.export_dir:
+        import hashlib
+
+        _export(out, args.export_dir, force=False, config_sha256=None, source={
+            "dataset": str(ds.path),
+            "dataset_sha256": hashlib.sha256(ds.path.read_bytes()).hexdigest()})
+    return ExitCode.NOT_ACCEPTED if out.get("accepted") is False else ExitCode.SUCCESS
+
+
+def _export(result: dict, folder: str, *, force: bool, config_sha256: str | None,
+            source: dict) -> bool:
+    """Write the exports of a result (not of a NOT ACCEPTED one unless forced)."""
+    from datetime import UTC, datetime
+
+    from service.formats import write_exports
+
+    if result.get("accepted") is False and not force:
+        print(f"handeye: no exports written: the result is NOT ACCEPTED "
+              f"({'; '.join(result.get('why') or [])})", file=sys.stderr)
+        return False
+    created = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+    paths = write_exports(result, folder, created_utc=created, config_sha256=config_sha256,
+                          source=source)
+    print("exports: " + ", ".join(str(p) for p in paths.values()), file=sys.stderr)
+    return True
+
+
+def cmd_export_result(args: argparse.Namespace) -> int:
+    """Exports of a result JSON file or of a run log's result."""
+    import hashlib
+
+    from service.formats import ros_frames_from_config, ros_frames_of
+
+    path = Path(args.result)
+    config_sha = None
+    base_frames = None
+    if path.suffix == ".mcap":
+        from service.config import parse_config
+        from service.log.logreader import read_run
+
+        log = read_run(path)
+        if not log.result:
+            raise UserError(f"{path}: the run logged no result (it did not finish the solve)")
+        result = log.result
+        if log.config_text:
+            config_sha = hashlib.sha256(log.config_text.encode()).hexdigest()
+            import yaml
+
+            try:
+                base_frames = ros_frames_from_config(
+                    parse_config(yaml.safe_load(log.config_text), source=f"{path}: config.yaml"))
+            except Exception:  # noqa: BLE001 - an old or foreign config: its stored names
+                base_frames = None
+    else:
+        try:
+            result = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise UserError(f"{path}: not a result JSON: {e.msg} at line {e.lineno}") from None
+    if not isinstance(result, dict) or "setup" not in result:
+        raise UserError(f"{path}: setup: not a handeye result (expected the JSON of "
+                        "handeye solve --json or handeye calibrate --json)")
+    from solver.problem import unknown_names
+
+    try:
+        x_name, y_name = unknown_names(result["setup"])
+    except ValueError as e:
+        raise UserError(f"{path}: setup: {e}") from None
+    from solver.transforms import is_rigid_transform
+
+    for key in (x_name, y_name):
+        if key not in result:
+            raise UserError(f"{path}: {key}: required key is missing")
+        try:
+            rigid = is_rigid_transform(np.asarray(result[key], dtype=float), tol=1e-5)
+        except (TypeError, ValueError):
+            rigid = False
+        if not rigid:
+            raise UserError(f"{path}: {key}: expected a 4x4 rigid transform")
+    result["ros_frames"] = _ros_frames(args, base_frames or ros_frames_of(result)).to_dict()
+    source = {"result": str(path), "result_sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+    ok = _export(result, args.export_dir, force=args.force, config_sha256=config_sha,
+                 source=source)
+    return ExitCode.SUCCESS if ok else ExitCode.NOT_ACCEPTED
+
+
+def _add_ros_frame_flags(p: argparse.ArgumentParser) -> None:
+    from service.formats import RosFrames
+
+    d = RosFrames()
+    g = p.add_argument_group("ROS frame names (ur_description's by default; a config's "
+                             "output.ros_*_frame)")
+    for key, what in (("base", "the robot base: UR's Base frame"),
+                      ("flange", "the tool flange without TCP"),
+                      ("camera", "the camera's optical frame (z forward, x right, y down)"),
+                      ("target", "the calibration target")):
+        g.add_argument(f"--ros-{key}-frame", metavar="NAME", default=None,
+                       help=f"{what} (default: {getattr(d, key)})")
+
+
+def _ros_frames(args: argparse.Namespace, base=None):
+    """The ROS frame names: the flags given over ``base`` (default: ur_description's)."""
+    from dataclasses import replace
+
+    from service.formats import RosFrames
+
+    frames = base or RosFrames()
+    given = {k: getattr(args, f"ros_{k}_frame", None) for k in ("base", "flange", "camera",
+                                                               "target")}
+    return replace(frames, **{k: v for k, v in given.items() if v})
+
+
+def _refuse(path: Path, findings: list) -> None:
+    """Raise the first ``error`` finding as a one-line UserError naming the file."""
+    from solver.plausibility import first_error
+
+    bad = first_error(findings)
+    if bad is not None:
+        raise UserError(f"{path}: {bad.message}")
 
 
 def _summary(out: dict, title: str) -> str:
@@ -121,11 +255,7 @@ def _summary(out: dict, title: str) -> str:
         if label == "camera":
             lines.append(f"  ROS: {p['ros_static_transform_publisher']}")
     u, r = out["uncertainty"], out["residuals"]
-    lines.append(
-        f"uncertainty (1-sigma): camera {u['translation_mm_1sigma']:.3f} mm, "
-        f"{u['rotation_deg_1sigma']:.4f} deg; target {u['target_translation_mm_1sigma']:.3f} mm, "
-        f"{u['target_rotation_deg_1sigma']:.4f} deg"
-    )
+    lines += _uncertainty_lines(u)
     lines.append(
         f"residuals: reprojection RMS {r['reprojection_rms_px']:.3f} px, AX=ZB "
         f"{r['rotation_rms_deg']:.4f} deg / {r['translation_rms_mm']:.3f} mm RMS"
@@ -149,6 +279,27 @@ def _summary(out: dict, title: str) -> str:
     if out.get("mcap_path"):
         lines.append(f"log: {out['mcap_path']}")
     return "\n".join(lines)
+
+
+def _uncertainty_lines(u: dict) -> list[str]:
+    """The statistical 1-sigma (what acceptance judges) and the arm's accuracy beside it."""
+    stat = u.get("statistical") or {k: u[k] for k in (
+        "translation_mm_1sigma", "rotation_deg_1sigma", "target_translation_mm_1sigma",
+        "target_rotation_deg_1sigma")}
+    lines = [
+        f"uncertainty (1-sigma, statistical: from the data): camera "
+        f"{stat['translation_mm_1sigma']:.3f} mm, {stat['rotation_deg_1sigma']:.4f} deg; target "
+        f"{stat['target_translation_mm_1sigma']:.3f} mm, "
+        f"{stat['target_rotation_deg_1sigma']:.4f} deg"
+    ]
+    acc = u.get("robot_accuracy") or {}
+    if acc.get("mm", 0.0) > 0 or acc.get("deg", 0.0) > 0:
+        lines.append(
+            f"the arm's absolute accuracy (1-sigma, not seen by the data, not judged): "
+            f"{acc['mm']:g} mm, {acc['deg']:g} deg; combined camera "
+            f"{u['translation_mm_1sigma']:.3f} mm, {u['rotation_deg_1sigma']:.4f} deg"
+        )
+    return lines
 
 
 # --- plan -------------------------------------------------------------------
@@ -231,18 +382,15 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             print(text, file=sys.stderr)
 
     cancel = threading.Event()
-    try:
+    with _ctrl_c_cancels(cancel):
         outcome = run_calibration(cfg, config_text(args.config), opts, on_event, cancel)
-    except KeyboardInterrupt:
-        cancel.set()
-        raise
     if bar_state.get("bar") is not None:
         bar_state["bar"].close()
     if outcome.state != "succeeded":
         print(f"handeye: calibration {outcome.state}: {outcome.error}", file=sys.stderr)
         if outcome.mcap_path:
             print(f"handeye: every captured frame is in {outcome.mcap_path}", file=sys.stderr)
-        return 1
+        return for_run(outcome.state, outcome.failure, None, args.dry_run)
     res = outcome.result
     if args.json:
         print(_dump(res))
@@ -252,7 +400,32 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         print(f"log: {res['mcap_path']}")
     else:
         print(_summary(res, title=f"handeye calibrate {args.config}"))
-    return 0 if res.get("dry_run") or res.get("accepted") else 3
+    return for_run(outcome.state, None, bool(res.get("accepted")), bool(res.get("dry_run")))
+
+
+@contextlib.contextmanager
+def _ctrl_c_cancels(cancel: threading.Event):
+    """The first Ctrl-C (SIGINT) cancels the run like the API's cancel: the arm is stopped
+    within a control cycle and the run ends ``cancelled`` (exit 5) with every frame kept.
+    A second Ctrl-C interrupts at once."""
+    import signal
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_sigint(signum, frame) -> None:
+        if cancel.is_set():
+            raise KeyboardInterrupt
+        print("handeye: cancelling: stopping the arm (Ctrl-C again to interrupt at once)",
+              file=sys.stderr)
+        cancel.set()
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 # --- replay / export --------------------------------------------------------
@@ -268,7 +441,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             print(f"  {k}: {v}")
         for n in rep.notes:
             print(f"  note: {n}")
-    return 0 if rep.agree else 1
+    return ExitCode.SUCCESS if rep.agree else ExitCode.REPLAY_DIFFERS
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -432,12 +605,21 @@ def _add_intrinsics_parser(sub) -> None:
     s.set_defaults(func=cmd_intrinsics)
 
 
+def _parser_with_exit_codes(**kw) -> argparse.ArgumentParser:
+    """A command's parser; its ``--help`` ends with the exit codes, the same for all."""
+    kw.setdefault("epilog", help_epilog())
+    kw.setdefault("formatter_class", argparse.RawDescriptionHelpFormatter)
+    return argparse.ArgumentParser(**kw)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="handeye",
         description="Camera-to-robot (hand-eye) calibration for Universal Robots arms.",
+        epilog=help_epilog(), formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND",
+                           parser_class=_parser_with_exit_codes)
 
     s = sub.add_parser("solve", help="solve a handeye-dataset/1 folder and print the result")
     s.add_argument("dataset", help="dataset folder (with dataset.yaml)")
@@ -460,7 +642,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the arm's datasheet pose repeatability (ISO 9283, '±' mm): the robot "
                         "prior is not made tighter than it (default: the dataset's "
                         "robot.pose_repeatability_mm, else 0: not declared)")
+    s.add_argument("--export-dir", metavar="DIR", default=None,
+                   help="also write the exports there (ROS 2 launch file, URDF joint, "
+                        "easy_handeye2 calibration, versioned JSON); not for a NOT ACCEPTED "
+                        "result")
+    _add_ros_frame_flags(s)
     s.set_defaults(func=cmd_solve)
+
+    s = sub.add_parser("export-result",
+                       help="write a result's exports: ROS 2 launch file, URDF joint, "
+                            "easy_handeye2 calibration, versioned JSON")
+    s.add_argument("result", help="a result JSON (handeye solve/calibrate --json) or a run log "
+                                  "(.mcap, its logged result and config)")
+    s.add_argument("export_dir", help="folder to write the exports to")
+    s.add_argument("--force", action="store_true",
+                   help="export a NOT ACCEPTED result too")
+    _add_ros_frame_flags(s)
+    s.set_defaults(func=cmd_export_result)
 
     s = sub.add_parser("plan", help="plan calibration poses for a cell from its config")
     s.add_argument("--config", required=True, help="cell config YAML")
@@ -524,13 +722,26 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     try:
-        return args.func(args)
+        return int(args.func(args))
     except _user_errors() as e:
         print(f"handeye: error: {e}", file=sys.stderr)
-        return EXIT_USER_ERROR
+        return ExitCode.INPUT_ERROR
     except KeyboardInterrupt:
-        print("handeye: interrupted", file=sys.stderr)
-        return 130
+        print("handeye: cancelled (interrupted)", file=sys.stderr)
+        return ExitCode.CANCELLED
+    except OSError as e:
+        print(f"handeye: error: {e}", file=sys.stderr)
+        return ExitCode.INPUT_ERROR
+    except Exception as e:  # noqa: BLE001 - a bug: one line, the traceback only on request
+        import os
+        import traceback
+
+        if os.environ.get("HANDEYE_DEBUG"):
+            traceback.print_exc()
+        print(f"handeye: internal error: {type(e).__name__}: {e} (a bug in handeye; "
+              "run with HANDEYE_DEBUG=1 for the traceback and please report it)",
+              file=sys.stderr)
+        return ExitCode.INTERNAL_ERROR
 
 
 if __name__ == "__main__":

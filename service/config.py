@@ -188,9 +188,18 @@ class LiveViewConfig(_Strict):
     port: int = Field(8765, ge=0, le=65535)
 
 
+RosFrameName = Annotated[str, Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")]
+
+
 class OutputConfig(_Strict):
     dir: str = "runs"
     live: LiveViewConfig = Field(default_factory=LiveViewConfig)
+    # ROS frame names in the exports and the static transform line (ur_description's by
+    # default: base = the controller's Base, tool0 = the tool flange; see service.formats)
+    ros_base_frame: RosFrameName = "base"
+    ros_flange_frame: RosFrameName = "tool0"
+    ros_camera_frame: RosFrameName = "camera_optical_frame"
+    ros_target_frame: RosFrameName = "calibration_target"
 
 
 class VerifyConfig(_Strict):

@@ -77,6 +77,15 @@ def test_calibration_recovers_the_simulated_truth_within_3_sigma(cli_run):
     assert out["accepted"], out["why"]
 
 
+@pytest.mark.parametrize("name", sorted(p.name for p in CONFIGS.glob("*.yaml")))
+def test_the_good_simulated_run_passes_every_shipped_configs_acceptance_limits(cli_run, name):
+    from service.run.acceptance import judge
+
+    out, _, _ = cli_run
+    verdict = judge(out, load_config(CONFIGS / name).acceptance)
+    assert verdict.accepted, verdict.why
+
+
 def test_calibration_uses_at_least_twelve_planned_poses(cli_run):
     out, _, _ = cli_run
     assert out["plan"]["n_poses"] >= 12
@@ -173,7 +182,7 @@ def test_replay_reports_altered_images(cli_run, tmp_path):
     rec.close()
     r = subprocess.run([sys.executable, "-m", "service.cli", "replay", str(altered), "--json"],
                        capture_output=True, text=True, timeout=200)
-    assert r.returncode == 1
+    assert r.returncode == 6  # ExitCode.REPLAY_DIFFERS
     rep = json.loads(r.stdout)
     assert rep["agree"] is False
     assert 3 in rep["differences"]["frames_with_moved_corners"]
