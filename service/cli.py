@@ -194,10 +194,11 @@ def _plan_table(pj: dict) -> str:
 
 # --- calibrate --------------------------------------------------------------
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from service.config import config_text, load_config
+    from service.config import check_output, config_text, load_config
     from service.run.runner import RunOptions, run_calibration
 
     cfg = load_config(args.config)
+    check_output(cfg, args.config, args.out)
     opts = RunOptions(
         mode="dry_run" if args.dry_run else "calibrate", n_poses=args.n_poses,
         speed_scale=args.speed_scale, out_dir=Path(args.out) if args.out else None,
@@ -252,6 +253,20 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     else:
         print(_summary(res, title=f"handeye calibrate {args.config}"))
     return 0 if res.get("dry_run") or res.get("accepted") else 3
+
+
+# --- check-config -----------------------------------------------------------
+def cmd_check_config(args: argparse.Namespace) -> int:
+    """Load a config as every command does; exit 0 (one ``ok`` line) or 2 (the error)."""
+    from service.config import check_output, load_config
+
+    cfg = load_config(args.config)
+    if args.writes:
+        check_output(cfg, args.config, db=True)
+    print(f"ok: {args.config} ({cfg.setup}, {cfg.robot.model} via {cfg.robot.driver}, "
+          f"camera {cfg.camera.driver} {cfg.camera.width}x{cfg.camera.height}, "
+          f"target {cfg.target.type})")
+    return 0
 
 
 # --- replay / export --------------------------------------------------------
@@ -327,6 +342,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--n-poses", type=int, default=None, help="override plan.n_poses")
     s.add_argument("--preview", metavar="FILE.png", help="write a contact sheet of the views")
     s.set_defaults(func=cmd_plan)
+
+    s = sub.add_parser("check-config",
+                       help="validate a cell config (exit 0, or 2 with the file and key)")
+    s.add_argument("--config", required=True, help="cell config YAML")
+    s.add_argument("--writes", action="store_true",
+                   help="also check that output.dir and api.db_path's folder can be written "
+                        "(as calibrate and serve need)")
+    s.set_defaults(func=cmd_check_config)
 
     s = sub.add_parser("calibrate", help="run a whole automated calibration of a cell")
     s.add_argument("--config", default="configs/sim.yaml", help="cell config YAML")

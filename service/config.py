@@ -1,11 +1,15 @@
 """Validated cell configuration (YAML → pydantic models).
 
-Every error names the file and the dotted key, e.g.
-``configs/sim.yaml: camera.K: expected a 3x3 matrix``.
+Every error is one line naming the file and the dotted key, e.g.
+``configs/sim.yaml: camera.K: expected a 3x3 matrix``. The file is read as
+strict YAML (UTF-8, no duplicate keys: :mod:`service.yaml_input`); no number
+may be NaN or infinite; rules spanning several keys are in
+:mod:`service.config_checks`. Conventions: ``docs/conventions.md``.
 """
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -15,7 +19,6 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from solver.problem import Intrinsics, TargetSpec, unknown_names
 from solver.transforms import (
-    is_rigid_transform,
     make_transform,
     pose_to_transform,
     project_to_rotation,
@@ -23,7 +26,81 @@ from solver.transforms import (
 
 
 class ConfigError(ValueError):
-    """A configuration that cannot be used; the message names file and key."""
+    """A configuration that cannot be used; the message names file and key.
+
+    The message is always one line (any line breaks are folded into spaces).
+    """
+
+    def __init__(self, message: object) -> None:
+        super().__init__(" ".join(str(message).split()))
+
+
+class _SubKeyError(ValueError):
+    """A validator's error about one entry (``subkey``) of a mapping field."""
+
+    def __init__(self, subkey: str, message: str) -> None:
+        super().__init__(message)
+        self.subkey = subkey
+
+
+CONVENTIONS_HINT = "see docs/conventions.md"
+#: How far a guessed rotation may be from orthonormal (max |R^T R - I|): hand-typed
+#: guesses rounded to 2-3 digits are ~1e-3 off; they are made exactly orthonormal.
+GUESS_ORTHONORMAL_TOL = 0.02
+#: The same for exact poses (sim.truth): printed to 9 digits, they are within 1e-8.
+EXACT_ORTHONORMAL_TOL = 1e-5
+
+
+def _pose_array(v: object, shapes: tuple[tuple[int, ...], ...]) -> np.ndarray:
+    """``v`` as a finite float array of one of ``shapes``; ValueError otherwise."""
+    forms = " or ".join("a 4x4 pose" if s == (4, 4) else "a UR pose [x, y, z, rx, ry, rz]"
+                        for s in shapes)
+    if not isinstance(v, list | tuple) or any(isinstance(x, str | dict) for x in v):
+        raise ValueError(f"expected {forms} (numbers), got {v!r}"[:200])
+    try:
+        a = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"expected {forms}, got rows of different lengths or non-numbers") \
+            from None
+    if a.shape not in shapes:
+        raise ValueError(f"expected {forms}, got shape {'x'.join(map(str, a.shape)) or '()'}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError("NaN or infinite values are not allowed")
+    return a
+
+
+def check_rotation(R: np.ndarray, tol: float) -> str | None:
+    """Why the 3x3 ``R`` is not a rotation within ``tol`` (max |RᵀR - I|), or None."""
+    dev = float(np.max(np.abs(R.T @ R - np.eye(3))))
+    if dev > tol:
+        return (f"the rotation is not orthonormal (max |R^T R - I| = {dev:.2g} > {tol:g}); "
+                f"{CONVENTIONS_HINT}")
+    if np.linalg.det(R) < 0:
+        return f"the rotation is a reflection (det < 0): check the axes' signs; {CONVENTIONS_HINT}"
+    return None
+
+
+def _check_pose_entry(key: str, v: object, tol: float, ur_pose: bool) -> None:
+    shapes = ((4, 4), (6,)) if ur_pose else ((4, 4),)
+    try:
+        a = _pose_array(v, shapes)
+    except ValueError as e:
+        raise _SubKeyError(key, f"{e}; {CONVENTIONS_HINT}") from None
+    if a.shape == (6,):
+        return
+    if not np.allclose(a[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
+        raise _SubKeyError(key, f"the last row must be [0, 0, 0, 1], got {a[3].tolist()}; "
+                                f"{CONVENTIONS_HINT}")
+    why = check_rotation(a[:3, :3], tol)
+    if why:
+        raise _SubKeyError(key, why)
+
+
+def _check_pose_mapping(v: object, tol: float, ur_pose: bool) -> object:
+    if isinstance(v, dict):
+        for key, T in v.items():
+            _check_pose_entry(str(key), T, tol, ur_pose)
+    return v
 
 
 Matrix4 = list[list[float]]
@@ -31,14 +108,8 @@ Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 Vec6 = Annotated[list[float], Field(min_length=6, max_length=6)]
 
 
-def _check_pose(v: Matrix4) -> Matrix4:
-    if not is_rigid_transform(np.asarray(v, dtype=float), tol=1e-5):
-        raise ValueError("expected a 4x4 rigid transform (orthonormal rotation, last row 0 0 0 1)")
-    return v
-
-
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class RobotConfig(_Strict):
@@ -211,15 +282,10 @@ class SimConfig(_Strict):
     faults: SimFaultsConfig = SimFaultsConfig()
     truth: dict[str, Matrix4]
 
-    @field_validator("truth")
+    @field_validator("truth", mode="before")
     @classmethod
-    def _truth_poses(cls, v: dict[str, Matrix4]) -> dict[str, Matrix4]:
-        for key, T in v.items():
-            try:
-                _check_pose(T)
-            except ValueError as e:
-                raise ValueError(f"{key}: {e}") from None
-        return v
+    def _truth_poses(cls, v: object) -> object:
+        return _check_pose_mapping(v, EXACT_ORTHONORMAL_TOL, ur_pose=False)
 
 
 class CellConfig(_Strict):
@@ -238,25 +304,10 @@ class CellConfig(_Strict):
     api: ApiConfig = ApiConfig()
     sim: SimConfig | None = None
 
-    @field_validator("guess")
+    @field_validator("guess", mode="before")
     @classmethod
-    def _guess_poses(cls, v: dict) -> dict:
-        for key, T in v.items():
-            a = np.asarray(T, dtype=float)
-            if a.shape == (6,):
-                continue
-            R = a[:3, :3] if a.shape == (4, 4) else None
-            if (
-                R is None
-                or not np.allclose(a[3], [0, 0, 0, 1])
-                or not np.allclose(R.T @ R, np.eye(3), atol=0.02)
-                or np.linalg.det(R) < 0
-            ):
-                raise ValueError(
-                    f"{key}: expected a 4x4 pose (rotation orthonormal to 0.02) or a UR pose "
-                    "[x, y, z, rx, ry, rz]"
-                )
-        return v
+    def _guess_poses(cls, v: object) -> object:
+        return _check_pose_mapping(v, GUESS_ORTHONORMAL_TOL, ur_pose=True)
 
     def guesses(self) -> tuple[np.ndarray, np.ndarray]:
         """Rough ``X`` and ``Y`` (4x4, rotation made exactly orthonormal)."""
@@ -278,25 +329,48 @@ class CellConfig(_Strict):
 
 
 def _loc(loc: tuple) -> str:
-    return ".".join(str(p) for p in loc if not isinstance(p, int)) + "".join(
-        f"[{p}]" for p in loc if isinstance(p, int)
-    )
+    out = ""
+    for p in loc:
+        if isinstance(p, int) and not isinstance(p, bool):
+            out += f"[{p}]"
+        else:
+            out += f".{p}" if out else str(p)
+    return out
+
+
+def _validation_message(e: ValidationError, source: str) -> str:
+    """``source: key: msg`` for the first error of ``e`` (one line)."""
+    errors = e.errors()
+    err = errors[0]
+    loc = tuple(err["loc"])
+    cause = (err.get("ctx") or {}).get("error")
+    if isinstance(cause, _SubKeyError):
+        loc = loc + (cause.subkey,)
+    key = _loc(loc) or "(top level)"
+    msg = err["msg"].removeprefix("Value error, ")
+    if err["type"] == "missing":
+        msg = "required key is missing"
+    elif err["type"] == "extra_forbidden":
+        msg = "unknown key (misspelt, or in the wrong section?)"
+    elif err["type"] == "finite_number":
+        msg = "NaN or infinite values are not allowed"
+    more = f" (and {len(errors) - 1} more problems)" if len(errors) > 1 else ""
+    return f"{source}: {key}: {msg}{more}"
 
 
 def parse_config(
     data: object, source: str = "<config>", base_dir: Path | None = None
 ) -> CellConfig:
     """Validate a config mapping; ConfigError names ``source`` and the key."""
+    if data is None:
+        raise ConfigError(f"{source}: (top level): the file is empty")
     if not isinstance(data, dict):
-        raise ConfigError(f"{source}: expected a mapping at the top level")
+        raise ConfigError(f"{source}: (top level): expected a mapping (setup:, robot:, "
+                          f"camera: ...), got {type(data).__name__}")
     try:
         cfg = CellConfig.model_validate(data)
     except ValidationError as e:
-        err = e.errors()[0]
-        key = _loc(tuple(err["loc"])) or "(top level)"
-        msg = err["msg"].removeprefix("Value error, ")
-        more = f" (and {len(e.errors()) - 1} more problems)" if len(e.errors()) > 1 else ""
-        raise ConfigError(f"{source}: {key}: {msg}{more}") from None
+        raise ConfigError(_validation_message(e, source)) from None
     x_name, y_name = unknown_names(cfg.setup)
     for name in (x_name, y_name):
         if name not in cfg.guess:
@@ -310,12 +384,43 @@ def parse_config(
     except ImportError:
         pass
     except ValueError as e:
-        raise ConfigError(f"{source}: {e}") from None
+        raise ConfigError(f"{source}: {_target_message(str(e))}") from None
     if cfg.camera.K is None and cfg.camera.intrinsics_file is None:
         raise ConfigError(f"{source}: camera.K: required (or camera.intrinsics_file)")
     if cfg.camera.intrinsics_file is not None and cfg.camera.K is None:
         _load_intrinsics_file(cfg, source, base_dir or Path.cwd())
+    _check_contradictions(cfg, source)
     return cfg
+
+
+def _target_message(msg: str) -> str:
+    """solver.targets' ``target.x must ...`` as ``target.x: must ...`` (config key names)."""
+    msg = msg.replace("target.tag_id", "target.id")
+    msg = msg.replace("target.squares_x/squares_y = ", "target.squares_y: squares_x x squares_y = ")
+    return re.sub(r"^(target\.[a-z_]+) (\S)", r"\1: \2", msg)
+
+
+def _check_contradictions(cfg: CellConfig, source: str) -> None:
+    """ConfigError for the first rule of :mod:`service.config_checks` that ``cfg`` breaks."""
+    from service.config_checks import first_contradiction
+
+    found = first_contradiction(cfg)
+    if found:
+        raise ConfigError(f"{source}: {found[0]}: {found[1]}")
+
+
+def check_output(cfg: CellConfig, source: str, out_dir: str | Path | None = None,
+                 db: bool = False) -> None:
+    """ConfigError when a run could not write its log in ``output.dir`` (or ``out_dir``).
+
+    For the commands that write (``calibrate``, ``serve``; ``db`` also checks
+    ``api.db_path``'s folder), before anything connects.
+    """
+    from service.config_checks import output_problem
+
+    found = output_problem(cfg, out_dir, db=db)
+    if found:
+        raise ConfigError(f"{source}: {found[0]}: {found[1]}")
 
 
 def _load_intrinsics_file(cfg: CellConfig, source: str, base_dir: Path) -> None:
@@ -341,19 +446,15 @@ def _load_intrinsics_file(cfg: CellConfig, source: str, base_dir: Path) -> None:
 
 def load_config(path: str | Path) -> CellConfig:
     """Read and validate a YAML config file."""
+    from service.yaml_input import YamlInputError, read_yaml_file
+
     path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"{path}: no such config file")
     try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such config file") from None
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ConfigError(f"{path}: not valid YAML{where}") from None
+        data = read_yaml_file(path)
+    except YamlInputError as e:
+        raise ConfigError(str(e)) from None
     return parse_config(data, source=str(path), base_dir=path.parent)
 
 

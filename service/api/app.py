@@ -39,7 +39,7 @@ from service.api.jobs import JobManager, NoActiveTransformError, RobotBusyError
 from service.api.metrics import CONTENT_TYPE, render_metrics
 from service.api.scheduler import Scheduler, iso, validate_cron
 from service.api.store import FINAL_STATES, Store, jsonable
-from service.config import CellConfig, ConfigError, config_text, load_config
+from service.config import CellConfig, ConfigError, check_output, config_text, load_config
 
 try:
     from service.run.runner import run_calibration
@@ -583,6 +583,7 @@ def serve(config_path: str, host: str = "127.0.0.1", port: int = 8000) -> int:
                                                        "%(message)s")
     try:
         config = load_config(config_path)
+        check_output(config, config_path, db=True)
         text = config_text(config_path)
     except ConfigError as e:
         print(f"handeye serve: {e}", file=sys.stderr)

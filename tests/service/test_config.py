@@ -73,7 +73,8 @@ def test_missing_guess_for_the_setup_is_named():
 def test_non_rigid_truth_is_refused():
     d = _sim()
     d["sim"]["truth"]["T_base_camera"][0][0] = 3.0
-    with pytest.raises(ConfigError, match=r"sim.truth: T_base_camera: expected a 4x4 rigid"):
+    with pytest.raises(ConfigError,
+                       match=r"cell.yaml: sim.truth.T_base_camera: the rotation is not orthon"):
         parse_config(d, source="cell.yaml")
 
 

@@ -1,0 +1,204 @@
+"""Rules of a cell config that span more than one key, checked when it is loaded.
+
+Each field of :class:`service.config.CellConfig` is validated on its own by
+pydantic; the rules here relate fields to each other (a box whose minimum is
+not below its maximum, a home pose outside the joint windows, a band given
+the wrong way round, a principal point outside the image ...). They run
+before anything connects, so a contradiction is an exit 2 naming the file and
+the key, never a planner error after the robot has been reached.
+
+Each rule yields ``(key, message)``; :func:`first_contradiction` returns the
+first one found (the config's error is about that key). The guesses are
+optional here: the rules that need them are skipped without them.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+
+from solver.problem import unknown_names
+
+Problem = tuple[str, str]
+
+#: dist lengths each distortion model takes (OpenCV: 4/5 plumb_bob, 8 rational,
+#: 12/14 with thin-prism/tilt terms; fisheye (equidistant) exactly 4).
+DIST_LENGTHS = {"plumb_bob": (4, 5), "rational_polynomial": (8, 12, 14), "fisheye": (4,)}
+#: More squares than this along a board is a typo (and would exhaust memory).
+MAX_SQUARES = 200
+_AXES = "xyz"
+
+
+def _camera(cfg) -> Iterator[Problem]:
+    c = cfg.camera
+    if c.driver == "folder" and not c.folder:
+        yield "camera.folder", "required for camera.driver folder (the folder of images)"
+    if c.driver == "sim" and cfg.sim is None:
+        yield "sim", ("required for camera.driver sim (the simulated cell's truth and "
+                      "rendering); for a real camera set camera.driver to opencv")
+    if c.K is None:
+        return
+    K = np.asarray(c.K, dtype=float)
+    if K[1, 0] != 0 or np.any(K[2] != [0.0, 0.0, 1.0]):
+        yield "camera.K", ("expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]] (OpenCV camera "
+                           f"matrix), got rows {K[1].tolist()} and {K[2].tolist()}")
+    cx, cy = K[0, 2], K[1, 2]
+    if not (0 <= cx <= c.width and 0 <= cy <= c.height):
+        yield "camera.K", (f"the principal point ({cx:g}, {cy:g}) px lies outside the "
+                           f"{c.width}x{c.height} image (camera.width/height): are K and the "
+                           "image size from the same resolution?")
+    n = len(c.dist) if c.dist is not None else 5
+    allowed = DIST_LENGTHS[c.distortion_model]
+    if n not in allowed:
+        yield "camera.dist", (f"{n} coefficients do not fit distortion_model "
+                              f"{c.distortion_model} (takes {' or '.join(map(str, allowed))})")
+
+
+def _target(cfg) -> Iterator[Problem]:
+    t = cfg.target
+    if t.type in ("checkerboard", "charuco"):
+        for name in ("squares_x", "squares_y"):
+            if getattr(t, name) > MAX_SQUARES:
+                yield f"target.{name}", (f"{getattr(t, name)} squares is more than "
+                                         f"{MAX_SQUARES}: count squares, not millimetres")
+
+
+def _envelope(cfg) -> Iterator[Problem]:
+    e = cfg.envelope
+    lo, hi = np.asarray(e.box_min_m), np.asarray(e.box_max_m)
+    for i in range(3):
+        if not lo[i] < hi[i]:
+            yield "envelope.box_max_m", (f"{_AXES[i]} = {hi[i]:g} m is not above box_min_m "
+                                         f"{_AXES[i]} = {lo[i]:g} m")
+    for i, p in enumerate(e.keepout_planes):
+        if not np.linalg.norm(p.normal) > 1e-9:
+            yield f"envelope.keepout_planes[{i}].normal", (
+                f"{p.normal} has no direction (plane {p.name!r}); give the normal of the "
+                "allowed side, e.g. [0, 0, 1] for a table")
+    jlo, jhi = np.asarray(e.joint_min_rad), np.asarray(e.joint_max_rad)
+    for j in range(6):
+        if not jlo[j] < jhi[j]:
+            yield "envelope.joint_max_rad", (f"joint {j + 1}: {jhi[j]:g} rad is not above "
+                                             f"joint_min_rad {jlo[j]:g} rad")
+
+
+def _plan(cfg) -> Iterator[Problem]:
+    p = cfg.plan
+    d0, d1 = p.distance_band_m
+    if not 0 < d0 <= d1:
+        yield "plan.distance_band_m", f"[{d0:g}, {d1:g}] must be [near, far] with 0 < near <= far"
+    t0, t1 = p.tilt_band_deg
+    if not 0 <= t0 <= t1 < 90:
+        yield "plan.tilt_band_deg", (f"[{t0:g}, {t1:g}] must be [low, high] with "
+                                     "0 <= low <= high < 90")
+    if p.n_candidates < p.n_poses:
+        yield "plan.n_candidates", f"{p.n_candidates} is fewer than plan.n_poses ({p.n_poses})"
+    if p.max_candidates < p.n_candidates:
+        yield "plan.max_candidates", (f"{p.max_candidates} is fewer than plan.n_candidates "
+                                      f"({p.n_candidates}), the size of one batch")
+    if cfg.acceptance.min_samples > p.n_poses:
+        yield "acceptance.min_samples", (f"{cfg.acceptance.min_samples} is more than "
+                                         f"plan.n_poses ({p.n_poses}): no run could be accepted")
+
+
+def _home(cfg) -> Iterator[Problem]:
+    """Home inside the joint windows and, with the guesses, safe as the planner checks it."""
+    from planner.models import get_model
+    from planner.safety import check_configuration, joint_window
+    from service.run.cell import envelope_of
+
+    model = get_model(cfg.robot.model)
+    env = envelope_of(cfg)
+    q = np.asarray(cfg.robot.home_joints_rad, dtype=float)
+    lo, hi = joint_window(model, env)
+    for j in range(6):
+        if not lo[j] <= q[j] <= hi[j]:
+            yield "robot.home_joints_rad", (
+                f"joint {j + 1} at {q[j]:.3f} rad is outside its window [{lo[j]:.3f}, "
+                f"{hi[j]:.3f}] rad (envelope.joint_min_rad/joint_max_rad within the "
+                f"{cfg.robot.model}'s limits)")
+            return
+    tool, T_base_camera = None, None
+    guesses = cfg.guess or {}
+    if all(name in guesses for name in unknown_names(cfg.setup)):
+        from planner.candidates import mount_points
+
+        X, Y = cfg.guesses()
+        tool, T_base_camera = mount_points(cfg.setup, X, Y, cfg.target.spec())
+    reason = check_configuration(model, q, q, env, T_base_camera=T_base_camera,
+                                 tool_points_flange=tool)
+    if reason:
+        yield "robot.home_joints_rad", f"the home configuration is not safe: {reason}"
+
+
+RULES: tuple[Callable, ...] = (_camera, _target, _envelope, _plan, _home)
+
+
+def contradictions(cfg) -> Iterator[Problem]:
+    """Every ``(key, message)`` broken by ``cfg``, rule by rule (home last)."""
+    for rule in RULES:
+        found = list(rule(cfg))
+        yield from found
+        if found and rule is _envelope:
+            return  # home is judged against a sound envelope only
+
+
+def first_contradiction(cfg) -> Problem | None:
+    """The first ``(key, message)`` of :func:`contradictions`, or None."""
+    return next(iter(contradictions(cfg)), None)
+
+
+def writable_dir_problem(folder: str | Path) -> str | None:
+    """Why files could not be written in ``folder``, or None; nothing is left behind.
+
+    An existing folder is tried for real (a temporary file is created and
+    removed), so the answer holds for root, read-only mounts and network shares
+    alike; for a missing one, its nearest existing parent must be a folder
+    that can be written (the run creates the rest).
+    """
+    folder = Path(folder).expanduser().absolute()
+    probe = folder
+    while not probe.exists():
+        if probe.parent == probe:
+            return f"cannot create {folder}"
+        probe = probe.parent
+    if not probe.is_dir():
+        return (f"{folder} exists and is not a folder" if probe == folder
+                else f"cannot create {folder}: {probe} is a file")
+    try:
+        with tempfile.TemporaryFile(dir=probe):
+            pass
+    except OSError as e:
+        what = "write in" if probe == folder else f"create {folder} in"
+        return f"cannot {what} {probe}: {e.strerror or e}"
+    return None
+
+
+def output_problem(cfg, out_dir: str | Path | None = None, db: bool = False) -> Problem | None:
+    """``(key, message)`` when a run could not write its log (or the API its database).
+
+    ``out_dir`` overrides ``output.dir`` (``handeye calibrate --out``);
+    ``db`` also checks the folder of ``api.db_path`` (``handeye serve``).
+    """
+    key = "--out" if out_dir is not None else "output.dir"
+    why = writable_dir_problem(out_dir if out_dir is not None else cfg.output.dir)
+    if why:
+        return key, f"{why}; choose a folder you can write (user {_user()})"
+    if db:
+        why = writable_dir_problem(Path(cfg.api.db_path).parent)
+        if why:
+            return "api.db_path", f"{why}; choose a folder you can write (user {_user()})"
+    return None
+
+
+def _user() -> str:
+    try:
+        import pwd
+
+        return pwd.getpwuid(os.getuid()).pw_name
+    except (ImportError, KeyError):  # pragma: no cover (no passwd entry)
+        return str(os.getuid()) if hasattr(os, "getuid") else "?"
