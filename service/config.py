@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from solver.problem import Intrinsics, TargetSpec, unknown_names
@@ -387,7 +386,10 @@ def parse_config(
         raise ConfigError(f"{source}: {_target_message(str(e))}") from None
     if cfg.camera.K is None and cfg.camera.intrinsics_file is None:
         raise ConfigError(f"{source}: camera.K: required (or camera.intrinsics_file)")
-    if cfg.camera.intrinsics_file is not None and cfg.camera.K is None:
+    if cfg.camera.intrinsics_file is not None:
+        if cfg.camera.K is not None or cfg.camera.dist is not None:
+            raise ConfigError(f"{source}: camera.intrinsics_file: give the intrinsics either in "
+                              "this file or as camera.K and camera.dist, not both")
         _load_intrinsics_file(cfg, source, base_dir or Path.cwd())
     _check_contradictions(cfg, source)
     return cfg
@@ -424,24 +426,39 @@ def check_output(cfg: CellConfig, source: str, out_dir: str | Path | None = None
 
 
 def _load_intrinsics_file(cfg: CellConfig, source: str, base_dir: Path) -> None:
-    path = (base_dir / cfg.camera.intrinsics_file).resolve()
+    """Fill camera.K/dist/distortion_model from ``camera.intrinsics_file``.
+
+    ROS ``camera_info``, OpenCV FileStorage and handeye files are read
+    (:mod:`service.intrinsics_io`); the file's image size must be the
+    camera's, and its distortion model the config's when the config names one.
+    """
+    from service.intrinsics_io import IntrinsicsFileError, read_intrinsics_file
+
+    key = "camera.intrinsics_file"
+    path = (base_dir / str(cfg.camera.intrinsics_file)).resolve()
     try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as e:
+        f = read_intrinsics_file(path)
+    except IntrinsicsFileError as e:
+        raise ConfigError(f"{source}: {key}: {e}") from None
+    cam = cfg.camera
+    if (f.width, f.height) != (None, None) and (f.width, f.height) != (cam.width, cam.height):
         raise ConfigError(
-            f"{source}: camera.intrinsics_file: cannot read {path}: {e.strerror}"
-        ) from None
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML: {e}") from None
-    if not isinstance(data, dict) or "K" not in data:
-        raise ConfigError(f"{path}: K: required (a 3x3 camera matrix)")
+            f"{source}: camera.width: the camera is {cam.width}x{cam.height} but {key} {path} "
+            f"is for {f.width}x{f.height} images: calibrate at the resolution you grab at")
+    model = cam.distortion_model
+    if f.model is not None:
+        if "distortion_model" in cam.model_fields_set and f.model != model:
+            raise ConfigError(f"{source}: camera.distortion_model: {model} but {key} {path} "
+                              f"is {f.model}; leave camera.distortion_model out")
+        model = f.model
     try:
         cfg.camera = CameraConfig.model_validate(
-            {**cfg.camera.model_dump(), "K": data["K"], "dist": data.get("dist", [0.0] * 5)}
-        )
+            {**cam.model_dump(exclude_unset=True), "K": f.K.tolist(), "dist": f.dist.tolist(),
+             "distortion_model": model})
     except ValidationError as e:
         err = e.errors()[0]
-        raise ConfigError(f"{path}: {_loc(tuple(err['loc']))}: {err['msg']}") from None
+        raise ConfigError(f"{source}: {key}: {path}: {_loc(tuple(err['loc']))}: "
+                          f"{err['msg'].removeprefix('Value error, ')}") from None
 
 
 def load_config(path: str | Path) -> CellConfig:

@@ -1,4 +1,4 @@
-"""Reading and writing ``handeye-dataset/1`` folders (see shared/spec/dataset-format.md)."""
+"""Reading and writing ``handeye-dataset/1`` folders (see docs/dataset-format.md)."""
 
 from __future__ import annotations
 
@@ -117,12 +117,12 @@ def load_dataset(folder: str | Path) -> Dataset:
     src = folder / "dataset.yaml" if folder.is_dir() else folder
     if not src.exists():
         raise DatasetError(f"{src}: no such file (a dataset is a folder with dataset.yaml)")
-    try:
-        d = yaml.safe_load(src.read_text())
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise DatasetError(f"{src}: not valid YAML{where}") from None
+    from service.yaml_input import YamlInputError, read_yaml_file
+
+    try:  # strict: UTF-8, no duplicate keys, one-line errors
+        d = read_yaml_file(src)
+    except YamlInputError as e:
+        raise DatasetError(f"{e}; see docs/dataset-format.md") from None
     if not isinstance(d, dict):
         raise DatasetError(f"{src}: expected a mapping at the top level")
     fmt = _req(d, "format", "", src)

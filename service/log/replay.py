@@ -10,6 +10,7 @@ import yaml
 
 from service.config import ConfigError, parse_config
 from service.dataset import write_dataset
+from service.intrinsics_io import write_intrinsics_files
 from service.log.logreader import LogError, RunLog, read_run
 from service.run.cell import solve_options
 from service.run.pipeline import detect_all, prepare, result_json, solve
@@ -114,18 +115,26 @@ def replay_run(path: str | Path, tolerance: Tolerance | None = None) -> ReplayRe
 
 
 def export_run(path: str | Path, folder: str | Path) -> Path:
-    """Write a logged run as a ``handeye-dataset/1`` folder; returns its dataset.yaml."""
+    """Write a logged run as a ``handeye-dataset/1`` folder; returns its dataset.yaml.
+
+    Beside it, the camera intrinsics as a ROS ``camera_info`` YAML and an
+    OpenCV FileStorage YAML (:func:`service.intrinsics_io.write_intrinsics_files`).
+    """
     path = Path(path)
     log = read_run(path)
     config = _config_of(log, path)
     if not log.samples:
         raise LogError(f"{path}: the log holds no frames to export")
-    return write_dataset(
+    intrinsics = log.intrinsics or config.camera.intrinsics()
+    out = write_dataset(
         folder, setup=config.setup, target=config.target.spec(),
-        intrinsics=log.intrinsics or config.camera.intrinsics(),
+        intrinsics=intrinsics,
         images=[s.image for s in log.samples],
         T_base_flange=[s.T_base_flange for s in log.samples],
         joints=[s.joints for s in log.samples], robot_model=config.robot.model,
         robot_repeatability_mm=config.robot.pose_repeatability_mm,
         extra={"source": f"handeye run log {path.name}"},
     )
+    if intrinsics is not None:
+        write_intrinsics_files(out.parent, intrinsics)
+    return out
