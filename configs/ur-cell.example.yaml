@@ -1,65 +1,85 @@
-# A real cell: copy this file, edit every value marked EDIT, then run
+# A real cell: copy this file, edit every value marked EDIT (each says where to get it), then run
+#   handeye check-config --config my-cell.yaml --writes  (every key checked, nothing connects)
 #   handeye calibrate --config my-cell.yaml --dry-run     (checks, plans, moves nothing)
 #   handeye calibrate --config my-cell.yaml               (the calibration)
-# Units are in the key names; poses are T_a_b = pose of frame b in frame a
-# (4x4, metres), frames as in ../shared/spec/dataset-format.md.
-setup: eye_to_hand           # eye_to_hand: camera fixed, target on the flange | eye_in_hand
+# Units are in the key names; poses are T_a_b = pose of frame b in frame a (4x4, metres,
+# or the UR pose form [x, y, z, rx, ry, rz] in m and rad); frames: docs/conventions.md.
+setup: eye_to_hand           # EDIT: eye_to_hand: camera fixed, target on the flange | eye_in_hand
 
 robot:
   driver: ur_rtde
   host: 192.168.0.10         # EDIT: the controller's IP (remote control mode on e-Series)
-  model: ur5e                # ur3 ur5 ur10 ur3e ur5e ur10e ur16e ur20 ur30
-  home_joints_rad: [-1.5707963, -1.7, 1.9, -0.2, 1.5707963, 0.0]   # EDIT: a pose where the camera sees the whole target
+  model: ur5e                # EDIT: the arm on the pendant's About screen: ur3 ur5 ur10 ur3e ur5e ur10e ur16e ur20 ur30
+  # EDIT: a pose where the camera sees the whole target, in radians: jog there and read the
+  # joints from the pendant's Move screen (shown in degrees: multiply by pi/180) or run
+  # `handeye teach`; it must lie inside envelope.joint_min_rad/joint_max_rad and the box
+  home_joints_rad: [-1.5707963, -1.7, 1.9, -0.2, 1.5707963, 0.0]
   speed_rad_s: 1.05          # moveJ joint speed before speed_scale
   accel_rad_s2: 1.4
-  speed_scale: 0.3           # start slow on a new cell
+  speed_scale: 0.3           # EDIT: 0..1; start slow on a new cell, raise it once the plan is trusted
   settle_s: 0.5              # wait after the arm is steady before reading the pose and grabbing
   timeout_s: 30.0            # longest single move or controller call
-  absolute_accuracy_mm: 0.5  # EDIT: the arm's absolute accuracy in the calibration volume
-  absolute_accuracy_deg: 0.05 #      (1 sigma); the data cannot see it, so it is added to the result's uncertainty
+  # EDIT: the arm's absolute (not repeat) accuracy in the calibration volume, 1 sigma; the data
+  # cannot see it, so it is reported beside the result's uncertainty. UR datasheets give only
+  # the repeatability (UR5e: +-0.03 mm), and absolute accuracy is many times worse: without a
+  # measurement (laser tracker, or the arm's calibration report) keep cautious values like these
+  absolute_accuracy_mm: 0.5
+  absolute_accuracy_deg: 0.05
   pose_repeatability_mm: 0.03 # EDIT: the datasheet's pose repeatability (ISO 9283, "±" mm; UR5e 0.03,
                              #       see the datasheet); the robot prior is never made tighter than it
 
 camera:
   driver: opencv             # opencv (UVC/V4L2 device or stream URL) | folder (dry runs from images)
-  device: 0                  # EDIT: /dev/video index or a stream URL
-  width: 1920
-  height: 1200
+  device: 0                  # EDIT: /dev/video index or a stream URL (v4l2-ctl --list-devices)
+  width: 1920                # EDIT: the resolution you grab at (the intrinsics must be for it)
+  height: 1200               # EDIT
   exposure: null             # driver units; null leaves auto exposure
   flush_frames: 3            # frames discarded before each grab so none is stale
-  intrinsics_file: null      # a YAML with K and dist, or give them here:
-  K: [[1650.0, 0.0, 960.0], [0.0, 1650.0, 600.0], [0.0, 0.0, 1.0]]   # EDIT
-  dist: [0.0, 0.0, 0.0, 0.0, 0.0]                                      # EDIT (OpenCV order)
-  distortion_model: plumb_bob
+  # EDIT: the lens calibration, either as a file (instead of K, dist, distortion_model):
+  #   intrinsics_file: camera_info.yaml   # ROS camera_info YAML (camera_calibration's ost.yaml),
+  #                                       # OpenCV FileStorage YAML, or a YAML with K and dist;
+  #                                       # relative to this file
+  # or here, from your lens calibration:
+  K: [[1650.0, 0.0, 960.0], [0.0, 1650.0, 600.0], [0.0, 0.0, 1.0]]   # EDIT: fx 0 cx / 0 fy cy / 0 0 1 [px]
+  dist: [0.0, 0.0, 0.0, 0.0, 0.0]                                      # EDIT: OpenCV order k1 k2 p1 p2 k3
+  distortion_model: plumb_bob                                          # EDIT: plumb_bob | rational_polynomial | fisheye
 
 target:
-  type: checkerboard         # checkerboard | charuco | apriltag
-  squares_x: 9               # squares, not inner corners; one of x/y even, the other odd
-  squares_y: 6
-  square_size_m: 0.03        # EDIT: measure the print
+  type: checkerboard         # EDIT: checkerboard | charuco | apriltag (target frames: docs/conventions.md)
+  squares_x: 9               # EDIT: count squares, not inner corners; one of x/y even, the other odd
+  squares_y: 6               # EDIT
+  square_size_m: 0.03        # EDIT: measure the print with calipers over several squares, in metres
   # charuco: marker_size_m: 0.022, dictionary: DICT_5X5_100
   # apriltag: family: 36h11, id: 10, size_m: 0.048
 
-guess:                       # rough values (a few cm / deg) from a tape measure
+# EDIT (optional): rough guesses of the two unknowns (a few cm / 5 deg off is fine: tape
+# measure and eye), for eye_to_hand T_base_camera and T_flange_target, for eye_in_hand
+# T_flange_camera and T_base_target. Each is a 4x4 (rotation orthonormal to 0.02, it is made
+# exact) or a UR pose [x, y, z, rx, ry, rz] (metres, rotation vector in radians, as PolyScope's
+# p[...] but in metres). Without them handeye finds them itself at the start of the run.
+guess:
   T_base_camera: [[-1.0, 0.0, 0.0, -0.1], [0.0, 0.17, -0.985, 1.15], [0.0, -0.985, -0.17, 0.55], [0.0, 0.0, 0.0, 1.0]]
-  T_flange_target: [[1.0, 0.0, 0.0, -0.105], [0.0, -1.0, 0.0, 0.06], [0.0, 0.0, -1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+  T_flange_target: [-0.105, 0.06, 0.0, 3.14159, 0.0, 0.0]   # the UR pose form of a 4x4
 
 envelope:                    # everything the flange and the target may reach, base frame
+  # EDIT: measure the cell (or jog the flange to the corners and read the pendant's TCP
+  # position, shown in mm): the free box, min below max on every axis, in metres
   box_min_m: [-0.75, -0.2, 0.08]
   box_max_m: [0.5, 0.95, 0.95]
-  keepout_planes:            # allowed side: normal · p >= offset_m
+  keepout_planes:            # EDIT: tables and walls; allowed side: normal . p >= offset_m
     - {name: table, normal: [0.0, 0.0, 1.0], offset_m: 0.08}
-  camera_keepout_radius_m: 0.3
+  camera_keepout_radius_m: 0.3   # EDIT: how close the arm may come to a fixed camera, metres
+  # EDIT: joint windows within the arm's limits (the safety configuration on the pendant)
   joint_min_rad: [-3.6, -3.3, -2.9, -3.6, -3.3, -3.3]
   joint_max_rad: [0.5, 0.0, 2.9, 2.0, 3.3, 3.3]
-  wrist3_home_window_rad: 3.14159   # |q6 - q6_home| limit against cable wrap
+  wrist3_home_window_rad: 3.14159   # EDIT: |q6 - q6_home| limit against cable wrap
 
 plan:
   n_poses: 15
   n_candidates: 2000         # sampled per batch; more batches while fewer than min_feasible are
   min_feasible: 500          # feasible, up to max_candidates sampled in all
   max_candidates: 10000
-  distance_band_m: [0.45, 0.9]      # camera to target centre; keep it in focus
+  distance_band_m: [0.45, 0.9]      # EDIT: [near, far] camera to target centre, where the lens is in focus
   tilt_band_deg: [15.0, 45.0]
   margin_px: 60.0                   # target corners this far inside the image border
   bootstrap_rotation_deg: 5.0
@@ -82,18 +102,20 @@ solve:
   # calibration that is off); true: always; false: keep camera.K/dist as given
   refine_intrinsics: auto
 
-acceptance:                  # a result outside these is reported NOT ACCEPTED (and not activated)
+acceptance:                  # EDIT: what your application needs; outside these a result is NOT ACCEPTED (and not activated)
   max_rotation_deg_1sigma: 0.05
   max_translation_mm_1sigma: 1.0
   max_reprojection_rms_px: 1.0
   min_samples: 10
 
 output:
+  # EDIT: a folder the user running handeye can write (/var/lib/... needs a service account that
+  # owns it; `runs` for a first try); checked before anything connects
   dir: /var/lib/handeye/runs
 
 api:
   token: null                # set HANDEYE_TOKEN in the environment instead of writing it here
-  db_path: /var/lib/handeye/handeye.sqlite
+  db_path: /var/lib/handeye/handeye.sqlite   # EDIT: writable by the service user, like output.dir
   auto_activate: true
   verify:
     n_poses: 4

@@ -353,6 +353,8 @@ def _validation_message(e: ValidationError, source: str) -> str:
         msg = "unknown key (misspelt, or in the wrong section?)"
     elif err["type"] == "finite_number":
         msg = "NaN or infinite values are not allowed"
+    if loc and loc[0] in ("setup", "guess", "target") and CONVENTIONS_HINT not in msg:
+        msg += f"; {CONVENTIONS_HINT}"
     more = f" (and {len(errors) - 1} more problems)" if len(errors) > 1 else ""
     return f"{source}: {key}: {msg}{more}"
 
@@ -373,7 +375,8 @@ def parse_config(
     x_name, y_name = unknown_names(cfg.setup)
     for name in (x_name, y_name):
         if name not in cfg.guess:
-            raise ConfigError(f"{source}: guess.{name}: required for setup {cfg.setup}")
+            raise ConfigError(f"{source}: guess.{name}: required for setup {cfg.setup}; "
+                              f"{CONVENTIONS_HINT}")
         if cfg.sim is not None and name not in cfg.sim.truth:
             raise ConfigError(f"{source}: sim.truth.{name}: required for setup {cfg.setup}")
     try:
@@ -383,7 +386,7 @@ def parse_config(
     except ImportError:
         pass
     except ValueError as e:
-        raise ConfigError(f"{source}: {_target_message(str(e))}") from None
+        raise ConfigError(f"{source}: {_target_message(str(e))}; {CONVENTIONS_HINT}") from None
     if cfg.camera.K is None and cfg.camera.intrinsics_file is None:
         raise ConfigError(f"{source}: camera.K: required (or camera.intrinsics_file)")
     if cfg.camera.intrinsics_file is not None:

@@ -62,7 +62,8 @@ class Dataset:
 
 def _req(d: dict, key: str, where: str, src: Path):
     if not isinstance(d, dict) or key not in d:
-        raise DatasetError(f"{src}: {where}{key}: required key is missing")
+        raise DatasetError(f"{src}: {where}{key}: required key is missing; "
+                           "see docs/dataset-format.md")
     return d[key]
 
 
@@ -127,7 +128,8 @@ def load_dataset(folder: str | Path) -> Dataset:
         raise DatasetError(f"{src}: expected a mapping at the top level")
     fmt = _req(d, "format", "", src)
     if fmt != FORMAT:
-        raise DatasetError(f"{src}: format: expected {FORMAT!r}, got {fmt!r}")
+        raise DatasetError(f"{src}: format: expected {FORMAT!r}, got {fmt!r}; "
+                           "see docs/dataset-format.md")
     setup = _req(d, "setup", "", src)
     if setup not in SETUPS:
         raise DatasetError(f"{src}: setup: expected one of {', '.join(SETUPS)}, got {setup!r}")
