@@ -34,6 +34,11 @@ class ConfigError(ValueError):
         super().__init__(" ".join(str(message).split()))
 
 
+Matrix4 = list[list[float]]
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Vec6 = Annotated[list[float], Field(min_length=6, max_length=6)]
+
+
 class _SubKeyError(ValueError):
     """A validator's error about one entry (``subkey``) of a mapping field."""
 
@@ -100,11 +105,6 @@ def _check_pose_mapping(v: object, tol: float, ur_pose: bool) -> object:
         for key, T in v.items():
             _check_pose_entry(str(key), T, tol, ur_pose)
     return v
-
-
-Matrix4 = list[list[float]]
-Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
-Vec6 = Annotated[list[float], Field(min_length=6, max_length=6)]
 
 
 class _Strict(BaseModel):

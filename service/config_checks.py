@@ -14,6 +14,7 @@ optional here: the rules that need them are skipped without them.
 
 from __future__ import annotations
 
+import ipaddress
 import os
 import tempfile
 from collections.abc import Callable, Iterator
@@ -53,9 +54,30 @@ def _camera(cfg) -> Iterator[Problem]:
                            "image size from the same resolution?")
     n = len(c.dist) if c.dist is not None else 5
     allowed = DIST_LENGTHS[c.distortion_model]
-    if n not in allowed:
+    if c.dist is None and n not in allowed:
+        yield "camera.dist", (f"required for distortion_model {c.distortion_model} "
+                              f"({' or '.join(map(str, allowed))} coefficients)")
+    elif n not in allowed:
         yield "camera.dist", (f"{n} coefficients do not fit distortion_model "
                               f"{c.distortion_model} (takes {' or '.join(map(str, allowed))})")
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _robot(cfg) -> Iterator[Problem]:
+    """A ``sim:`` section with the ur_rtde driver starts a simulated controller on robot.host."""
+    host = cfg.robot.host
+    if cfg.sim is not None and cfg.robot.driver == "ur_rtde" and not _is_loopback(host):
+        yield "robot.host", (f"{host} is not a loopback address, but the sim: section makes the "
+                             "run start a simulated controller there (on 127.x.y.z); for a real "
+                             "arm remove the sim: section")
 
 
 def _target(cfg) -> Iterator[Problem]:
@@ -132,10 +154,17 @@ def _home(cfg) -> Iterator[Problem]:
     reason = check_configuration(model, q, q, env, T_base_camera=T_base_camera,
                                  tool_points_flange=tool)
     if reason:
+        x_name, y_name = unknown_names(cfg.setup)
+        if reason.startswith("tool point"):
+            what = ("the target corners placed by guess." + y_name if cfg.setup == "eye_to_hand"
+                    else "the camera placed by guess." + x_name)
+            reason += f" ({what})"
+        elif "from the camera" in reason:
+            reason += f" (the camera at guess.{x_name})"
         yield "robot.home_joints_rad", f"the home configuration is not safe: {reason}"
 
 
-RULES: tuple[Callable, ...] = (_camera, _target, _envelope, _plan, _home)
+RULES: tuple[Callable, ...] = (_robot, _camera, _target, _envelope, _plan, _home)
 
 
 def contradictions(cfg) -> Iterator[Problem]:

@@ -278,3 +278,36 @@ def test_the_api_database_folder_is_checked_for_serve(tmp_path):
     check_output(cfg, "cell.yaml")  # a run alone does not need it
     with pytest.raises(ConfigError, match=r"api.db_path: .*afile exists and is not a folder"):
         check_output(cfg, "cell.yaml", db=True)
+
+
+def test_home_unsafe_because_of_the_guessed_target_names_the_guess():
+    d = _sim()
+    d["guess"]["T_flange_target"][2][3] = 0.5  # the target half a metre out from the flange
+    msg = _error(d)
+    assert msg.startswith("cell.yaml: robot.home_joints_rad: the home configuration is not safe: "
+                          "tool point ")
+    assert msg.endswith("(the target corners placed by guess.T_flange_target)")
+
+
+def test_home_too_close_to_the_guessed_camera_names_the_guess():
+    d = _sim(envelope__camera_keepout_radius_m=1.5)
+    assert _error(d).endswith("inside its keep-out radius 1.500 m (the camera at "
+                              "guess.T_base_camera)")
+
+
+def test_a_missing_dist_for_the_fisheye_model_asks_for_four_coefficients():
+    d = _sim(camera__distortion_model="fisheye")
+    del d["camera"]["dist"]
+    assert _error(d) == ("cell.yaml: camera.dist: required for distortion_model fisheye "
+                         "(4 coefficients)")
+
+
+def test_a_sim_section_with_a_real_arm_s_address_is_refused():
+    d = _sim(robot__host="192.168.0.10")
+    assert _error(d).startswith("cell.yaml: robot.host: 192.168.0.10 is not a loopback address, "
+                                "but the sim: section makes the run start a simulated controller")
+
+
+@pytest.mark.parametrize("host", ["127.0.0.1", "127.45.6.7", "localhost", "::1"])
+def test_a_simulated_cell_may_listen_on_any_loopback_address(host):
+    assert parse_config(_sim(robot__host=host)).robot.host == host

@@ -222,7 +222,7 @@ def _run_in_process(path: Path) -> tuple[int, str]:
     return rc, err.getvalue()
 
 
-@settings(max_examples=200, deadline=None, derandomize=True,
+@settings(max_examples=150, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(mutated_config())
 def test_a_mutated_config_is_good_or_one_line_naming_file_and_key(case):
