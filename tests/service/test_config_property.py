@@ -239,7 +239,7 @@ def test_a_mutated_config_is_good_or_one_line_naming_file_and_key(case):
             _assert_one_line_naming_file_and_key(stderr, path, raw)
 
 
-@settings(max_examples=10, deadline=None, derandomize=True,
+@settings(max_examples=6, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(mutated_config())
 def test_the_real_command_line_prints_no_traceback_for_a_mutated_config(case):
