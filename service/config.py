@@ -337,15 +337,19 @@ def _loc(loc: tuple) -> str:
     return out
 
 
-def _validation_message(e: ValidationError, source: str) -> str:
-    """``source: key: msg`` for the first error of ``e`` (one line)."""
-    errors = e.errors()
-    err = errors[0]
-    loc = tuple(err["loc"])
+_UNION_TAGS = frozenset({"bool", "int", "str", "float", "dict", "list", "none"})
+
+
+def _is_union_tag(part: object) -> bool:
+    """pydantic's name of a union member in an error's location (``bool``, ``literal['auto']``)."""
+    return isinstance(part, str) and (part in _UNION_TAGS or any(c in part for c in "[]'(-"))
+
+
+def _error_key_and_message(err: dict) -> tuple[tuple, str]:
+    loc = tuple(p for p in err["loc"] if not _is_union_tag(p))
     cause = (err.get("ctx") or {}).get("error")
     if isinstance(cause, _SubKeyError):
         loc = loc + (cause.subkey,)
-    key = _loc(loc) or "(top level)"
     msg = err["msg"].removeprefix("Value error, ")
     if err["type"] == "missing":
         msg = "required key is missing"
@@ -353,10 +357,24 @@ def _validation_message(e: ValidationError, source: str) -> str:
         msg = "unknown key (misspelt, or in the wrong section?)"
     elif err["type"] == "finite_number":
         msg = "NaN or infinite values are not allowed"
+    return loc, msg
+
+
+def _validation_message(e: ValidationError, source: str) -> str:
+    """``source: key: msg`` for the first key in error of ``e`` (one line).
+
+    The alternatives of a union (``true``/``false`` or ``auto``) are joined
+    with "or" under the one key they belong to.
+    """
+    found = [_error_key_and_message(err) for err in e.errors()]
+    loc = found[0][0]
+    msgs = list(dict.fromkeys(m for k, m in found if k == loc))
+    msg = " or ".join(msgs)
     if loc and loc[0] in ("setup", "guess", "target") and CONVENTIONS_HINT not in msg:
         msg += f"; {CONVENTIONS_HINT}"
-    more = f" (and {len(errors) - 1} more problems)" if len(errors) > 1 else ""
-    return f"{source}: {key}: {msg}{more}"
+    others = len({k for k, _ in found} - {loc})
+    more = f" (and {others} more problems)" if others else ""
+    return f"{source}: {_loc(loc) or '(top level)'}: {msg}{more}"
 
 
 def parse_config(

@@ -311,3 +311,9 @@ def test_a_sim_section_with_a_real_arm_s_address_is_refused():
 @pytest.mark.parametrize("host", ["127.0.0.1", "127.45.6.7", "localhost", "::1"])
 def test_a_simulated_cell_may_listen_on_any_loopback_address(host):
     assert parse_config(_sim(robot__host=host)).robot.host == host
+
+
+def test_a_value_outside_a_union_is_named_by_its_key_with_every_alternative():
+    d = _sim(solve__refine_intrinsics="sometimes")
+    assert _error(d) == ("cell.yaml: solve.refine_intrinsics: Input should be a valid boolean, "
+                         "unable to interpret input or Input should be 'auto'")
