@@ -72,7 +72,7 @@ output:
   dir: runs
 
 api:
-  token: null                # or set HANDEYE_TOKEN; without one the server binds to 127.0.0.1 only
+  token: null                # or HANDEYE_TOKEN; null: generated at the first start (handeye token)
   db_path: runs/handeye.sqlite
   auto_activate: true
   verify:

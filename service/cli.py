@@ -285,6 +285,17 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return serve(args.config, host=args.host, port=args.port)
 
 
+def cmd_token(args: argparse.Namespace) -> int:
+    from service.api.auth import resolve_token
+    from service.config import load_config
+
+    token = resolve_token(load_config(args.config))
+    made = " (generated now)" if token.created else ""
+    print(f"handeye token: from {token.source}{made}", file=sys.stderr)
+    print(token.value)
+    return 0
+
+
 def cmd_sim_controller(args: argparse.Namespace, rest: list[str]) -> int:
     from service.sim.controller import main as sim_main
 
@@ -354,6 +365,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--host", default="127.0.0.1")
     s.add_argument("--port", type=int, default=8000)
     s.set_defaults(func=cmd_serve)
+
+    s = sub.add_parser("token", help="print the REST API's bearer token (generated and stored "
+                                     "owner-only next to the database when none is configured)")
+    s.add_argument("--config", default="configs/sim.yaml", help="cell config YAML")
+    s.set_defaults(func=cmd_token)
 
     s = sub.add_parser("sim-controller", add_help=False,
                        help="run the simulated UR controller (see handeye sim-controller -h)")

@@ -182,10 +182,39 @@ class VerifyConfig(_Strict):
 
 
 class ApiConfig(_Strict):
+    """The REST service (see ``service.api.app``).
+
+    Without ``token`` (and ``HANDEYE_TOKEN``) the service generates one at first
+    start, stored owner-only next to ``db_path`` (``handeye token`` prints it).
+    ``read_requires_token`` ``None`` means: on whenever the service listens on a
+    non-loopback address. ``allowed_hosts`` / ``allowed_origins`` add to the names
+    the service is bound to and to its own origin; ``max_body_bytes`` bounds JSON
+    bodies, ``max_upload_bytes`` run-log uploads.
+    """
+
     token: str | None = None
     db_path: str = "runs/handeye.sqlite"
     auto_activate: bool = True
     verify: VerifyConfig = VerifyConfig()
+    read_requires_token: bool | None = None
+    allowed_hosts: list[str] = []
+    allowed_origins: list[str] = []
+    max_body_bytes: int = Field(1 << 20, ge=1024, le=1 << 30)
+    max_upload_bytes: int = Field(256 << 20, ge=1024, le=1 << 40)
+
+    @field_validator("allowed_hosts")
+    @classmethod
+    def _plain_host_names(cls, v: list[str]) -> list[str]:
+        from service.api.origins import normalise_host_name
+
+        return [normalise_host_name(h) for h in v]
+
+    @field_validator("allowed_origins")
+    @classmethod
+    def _plain_origins(cls, v: list[str]) -> list[str]:
+        from service.api.origins import normalise_origin
+
+        return [normalise_origin(o) for o in v]
 
 
 class RenderConfig(_Strict):

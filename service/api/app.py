@@ -4,18 +4,21 @@
 runs it with uvicorn. A button in an HMI or a cron job posts to
 ``/calibrations``, follows ``/calibrations/{id}/events`` (Server-Sent Events)
 and reads ``/transform``. Every request that moves the robot or changes state
-(POST, PUT, DELETE) needs ``Authorization: Bearer <token>`` when a token is
-configured (``HANDEYE_TOKEN`` wins over ``api.token``); without one the
-service only binds to the loopback interface.
+(POST, PUT, DELETE) needs ``Authorization: Bearer <token>``, always: without
+``HANDEYE_TOKEN`` or ``api.token`` the service generates one at its first start
+(:mod:`service.api.auth`). With ``api.read_requires_token`` (default: on when
+listening on a non-loopback address) every read but ``/health`` and the docs
+needs it too; anonymous readers never see server paths. Hostile requests are
+turned away before any route (:mod:`service.api.guard`): a foreign ``Host``,
+a foreign ``Origin`` on a state change, a body that is not JSON (or an upload),
+too large or nested too deep.
 """
 
 from __future__ import annotations
 
 import asyncio
-import ipaddress
 import json
 import logging
-import os
 import secrets
 import sys
 import tempfile
@@ -35,11 +38,16 @@ from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from service.api.anonymous import anonymous_view
+from service.api.auth import first_start_notice, resolve_token
+from service.api.guard import GuardPolicy, HostGuard, RequestGuard
 from service.api.jobs import JobManager, NoActiveTransformError, RobotBusyError
 from service.api.metrics import CONTENT_TYPE, render_metrics
+from service.api.origins import bound_host_names, is_loopback
 from service.api.scheduler import Scheduler, iso, validate_cron
 from service.api.store import FINAL_STATES, Store, jsonable
 from service.config import CellConfig, ConfigError, config_text, load_config
+from service.redaction import install_log_redaction
 
 try:
     from service.run.runner import run_calibration
@@ -60,18 +68,7 @@ def _version() -> str:
         return "unknown"
 
 
-def configured_token(config: CellConfig) -> str | None:
-    """The API token: ``HANDEYE_TOKEN`` if set and non-empty, else ``api.token``."""
-    return os.environ.get("HANDEYE_TOKEN") or config.api.token or None
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
+__all__ = ["create_app", "is_loopback", "parse_multipart", "serve"]
 
 
 # request / response bodies ------------------------------------------------------
@@ -219,11 +216,25 @@ def _validation_error(loc: tuple, msg: str, value: Any = None) -> RequestValidat
 
 # the app ------------------------------------------------------------------------
 
+BEARER = HTTPBearer(auto_error=False, description="the service's API token")
+
+
+def _reader(
+    request: Request,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)],
+) -> bool:
+    """Whether a read came with the token (401 when this service needs it for reads)."""
+    return request.app.state.reader(credentials)
+
+
+Reader = Annotated[bool, Depends(_reader)]
+
+
 
 def create_app(
     config: CellConfig, config_text: str, *, runner: Callable | None = run_calibration,
     clock: Callable[[], float] = time.time, replay: Callable | None = None,
-    scheduler_tick_s: float | None = 1.0,
+    scheduler_tick_s: float | None = 1.0, bind_host: str = "127.0.0.1",
 ) -> FastAPI:
     """The REST service for one cell.
 
@@ -237,12 +248,22 @@ def create_app(
         ``service.log.replay.replay_run`` on the first replay.
     scheduler_tick_s : how often the scheduler thread checks schedules [s]
         (wall time); ``None`` starts no thread (tests call ``app.state.scheduler.tick()``).
+    bind_host : the address the service listens on: the ``Host`` names it answers to,
+        and whether reads need the token by default (not on the loopback).
+
+    Raises
+    ------
+    ConfigError : the generated token cannot be kept next to the database.
     """
     store = Store(config.api.db_path)
     jobs = JobManager(config, config_text, store, runner=runner, clock=clock)
     jobs.recover()
     scheduler = Scheduler(store, jobs, clock=clock)
-    token = configured_token(config)
+    api_token = resolve_token(config)
+    token = api_token.value
+    read_requires_token = config.api.read_requires_token
+    if read_requires_token is None:
+        read_requires_token = not is_loopback(bind_host)
     version = _version()
 
     @asynccontextmanager
@@ -259,26 +280,45 @@ def create_app(
         description=(
             "One-click camera-to-robot calibration. POST /calibrations starts a run, "
             "/calibrations/{id}/events streams its progress, GET /transform gives the active "
-            "camera transform. POST, PUT and DELETE need `Authorization: Bearer <token>` when "
-            "the service has a token."
+            "camera transform. POST, PUT and DELETE always need `Authorization: Bearer <token>` "
+            "(`handeye token --config <config>` prints it) and a JSON body (or a multipart "
+            "upload); reads need it too when the service says so (`api.read_requires_token`)."
         ),
         lifespan=lifespan,
     )
     app.state.store = store
     app.state.jobs = jobs
     app.state.scheduler = scheduler
-    bearer = HTTPBearer(auto_error=False, description="the service's API token")
+    app.state.api_token = api_token
+    _install_guards(app, config, bind_host)
+    bearer = BEARER
+
+    def has_token(credentials: HTTPAuthorizationCredentials | None) -> bool:
+        given = credentials.credentials if credentials else ""
+        return secrets.compare_digest(given.encode(), token.encode())
 
     def require_token(
         credentials: HTTPAuthorizationCredentials | None = Depends(bearer),  # noqa: B008
     ) -> None:
-        if token is None:
-            return
-        given = credentials.credentials if credentials else ""
-        if not secrets.compare_digest(given.encode(), token.encode()):
+        if not has_token(credentials):
             raise HTTPException(
                 401, "missing or wrong bearer token", headers={"WWW-Authenticate": "Bearer"}
             )
+
+    def reader(credentials: HTTPAuthorizationCredentials | None) -> bool:
+        """Whether the reader gave the token; 401 when reads need it and it is missing."""
+        if has_token(credentials):
+            return True
+        if read_requires_token:
+            raise HTTPException(
+                401, "this service needs the bearer token for reads too",
+                headers={"WWW-Authenticate": "Bearer"},
+            )
+        return False
+
+    app.state.reader = reader
+    read_responses = {401: {"description": "reads need the bearer token on this service"}}
+    output_roots = [config.output.dir, str(Path(config.api.db_path).parent)]
 
     secured = APIRouter(
         dependencies=[Depends(require_token)],
@@ -286,7 +326,11 @@ def create_app(
                    401: {"description": "missing or wrong bearer token"}},
     )
 
-    def public_job(job: dict) -> dict:
+    def public_job(job: dict, authed: bool = True) -> dict:
+        out = _job_record(job)
+        return out if authed else anonymous_view(out, output_roots)
+
+    def _job_record(job: dict) -> dict:
         active = store.active()
         return {
             **{k: job[k] for k in (
@@ -346,20 +390,22 @@ def create_app(
         response.headers["Location"] = f"/calibrations/{job_id}"
         return {"id": job_id, "state": "queued"}
 
-    @app.get("/calibrations", response_model=JobPage, tags=["calibrations"])
+    @app.get("/calibrations", response_model=JobPage, tags=["calibrations"],
+             responses=read_responses)
     def list_calibrations(
+        authed: Reader,
         limit: Annotated[int, Query(ge=1, le=500)] = 20,
         offset: Annotated[int, Query(ge=0, le=10**9)] = 0,
     ) -> Any:
         """Past and current jobs, newest first."""
         items, total = store.list_jobs(limit, offset)
-        return {"items": [public_job(j) for j in items], "total": total,
+        return {"items": [public_job(j, authed) for j in items], "total": total,
                 "limit": limit, "offset": offset}
 
     @app.get("/calibrations/{job_id}", response_model=JobOut, tags=["calibrations"],
-             responses={404: {"description": "unknown job"}})
-    def get_calibration(job_id: str) -> Any:
-        return public_job(get_job_or_404(job_id))
+             responses={404: {"description": "unknown job"}, **read_responses})
+    def get_calibration(job_id: str, authed: Reader) -> Any:
+        return public_job(get_job_or_404(job_id), authed)
 
     @app.get(
         "/calibrations/{job_id}/events", tags=["calibrations"],
@@ -367,9 +413,10 @@ def create_app(
         responses={200: {"content": {"text/event-stream": {}},
                          "description": "`event: <kind>` / `data: <json>` until the job ends; "
                          "the last event is `end` with the final state"},
-                   404: {"description": "unknown job"}},
+                   404: {"description": "unknown job"}, **read_responses},
     )
-    async def calibration_events(job_id: str, request: Request) -> StreamingResponse:
+    async def calibration_events(job_id: str, request: Request, authed: Reader
+                                 ) -> StreamingResponse:
         """Server-Sent Events of a run: past events first, then live ones, then ``end``.
 
         Every event has an ``id:``; reconnecting with ``Last-Event-ID`` resumes after it.
@@ -380,7 +427,9 @@ def create_app(
         except ValueError:
             after = 0
         return StreamingResponse(
-            _sse(store, jobs, job_id, after), media_type="text/event-stream",
+            _sse(store, jobs, job_id, after,
+                 (lambda d: d) if authed else (lambda d: anonymous_view(d, output_roots))),
+            media_type="text/event-stream",
             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
         )
 
@@ -415,13 +464,13 @@ def create_app(
         return transform_payload()
 
     @app.get("/transform", tags=["transform"],
-             responses={404: {"description": "no active transform yet"}})
-    def get_transform() -> Any:
+             responses={404: {"description": "no active transform yet"}, **read_responses})
+    def get_transform(authed: Reader) -> Any:
         """The active, accepted camera transform (4x4 matrix, UR pose, ROS static TF)."""
         payload = transform_payload()
         if payload is None:
             raise HTTPException(404, "no active transform; run and accept a calibration first")
-        return payload
+        return payload if authed else anonymous_view(payload, output_roots)
 
     # replays ------------------------------------------------------------------
 
@@ -463,8 +512,9 @@ def create_app(
 
     # schedules ------------------------------------------------------------------
 
-    @app.get("/schedules", response_model=list[ScheduleOut], tags=["schedules"])
-    def list_schedules() -> Any:
+    @app.get("/schedules", response_model=list[ScheduleOut], tags=["schedules"],
+             responses=read_responses)
+    def list_schedules(authed: Reader) -> Any:
         return scheduler.list()
 
     @secured.put("/schedules/{name}", response_model=ScheduleOut, tags=["schedules"])
@@ -487,16 +537,37 @@ def create_app(
             "status": "ok", "robot_busy": jobs.active_job_id is not None,
             "active_job_id": jobs.active_job_id,
             "drift_flagged": bool(store.get_meta("drift_flag")),
-            "auth_required": token is not None, "version": version,
+            "auth_required": True, "version": version,
         }
 
-    @app.get("/metrics", response_class=PlainTextResponse, tags=["service"])
-    def metrics() -> PlainTextResponse:
+    @app.get("/metrics", response_class=PlainTextResponse, tags=["service"],
+             responses=read_responses)
+    def metrics(authed: Reader) -> PlainTextResponse:
         """Prometheus text exposition."""
         return PlainTextResponse(render_metrics(store, jobs), media_type=CONTENT_TYPE)
 
     app.include_router(secured)
     return app
+
+
+def _install_guards(app: FastAPI, config: CellConfig, bind_host: str) -> None:
+    """Host, origin, media type and body checks around every route (see ``guard``)."""
+    api = config.api
+    policy = GuardPolicy(
+        allowed_hosts=bound_host_names(bind_host, api.allowed_hosts),
+        allowed_origins=frozenset(api.allowed_origins), upload_paths=frozenset({"/replays"}),
+        max_body_bytes=api.max_body_bytes, max_upload_bytes=api.max_upload_bytes,
+    )
+    app.add_middleware(RequestGuard, policy=policy)
+    if api.allowed_origins:
+        from fastapi.middleware.cors import CORSMiddleware
+
+        app.add_middleware(
+            CORSMiddleware, allow_origins=list(api.allowed_origins),
+            allow_methods=["GET", "POST", "PUT", "DELETE"],
+            allow_headers=["Authorization", "Content-Type", "Last-Event-ID"],
+        )
+    app.add_middleware(HostGuard, policy=policy)
 
 
 def _camera_name(result: dict) -> str | None:
@@ -547,15 +618,16 @@ def _sse_frame(kind: str, data: dict, event_id: int | None = None) -> str:
     return f"{head}event: {kind}\ndata: {json.dumps(jsonable(data), allow_nan=False)}\n\n"
 
 
-async def _sse(store: Store, jobs: JobManager, job_id: str, after: int) -> AsyncIterator[str]:
+async def _sse(store: Store, jobs: JobManager, job_id: str, after: int,
+               view: Callable[[dict], dict] = lambda d: d) -> AsyncIterator[str]:
     last_beat = time.monotonic()
     while True:
         seen = jobs.changes
         job = store.get_job(job_id)
         for e in store.events(job_id, after):
             after = e["id"]
-            yield _sse_frame(e["kind"], {k: e[k] for k in ("kind", "message", "data", "t_s")},
-                             e["id"])
+            yield _sse_frame(e["kind"],
+                             view({k: e[k] for k in ("kind", "message", "data", "t_s")}), e["id"])
         if job is None or job["state"] in FINAL_STATES:
             yield _sse_frame("end", {
                 "id": job_id, "state": job["state"] if job else None,
@@ -574,7 +646,8 @@ async def _sse(store: Store, jobs: JobManager, job_id: str, after: int) -> Async
 def serve(config_path: str, host: str = "127.0.0.1", port: int = 8000) -> int:
     """Load the config and run the service with uvicorn until stopped; the exit code.
 
-    Refuses (exit code 2) a non-loopback ``host`` when no token is configured.
+    Exit code 2 for a bad config. At the first start without a configured token
+    the generated token is printed once (stderr).
     """
     import uvicorn
 
@@ -587,20 +660,13 @@ def serve(config_path: str, host: str = "127.0.0.1", port: int = 8000) -> int:
     except ConfigError as e:
         print(f"handeye serve: {e}", file=sys.stderr)
         return 2
-    token = configured_token(config)
-    if token is None and not is_loopback(host):
-        print(
-            f"handeye serve: refusing to listen on {host} without an API token: anyone on the "
-            "network could move the robot. Set HANDEYE_TOKEN (or api.token in the config), "
-            "or listen on 127.0.0.1.",
-            file=sys.stderr,
-        )
+    install_log_redaction()
+    try:
+        app = create_app(config, text, bind_host=host)
+    except ConfigError as e:
+        print(f"handeye serve: {e}", file=sys.stderr)
         return 2
-    if token is None:
-        log.warning(
-            "no API token configured: listening on %s only; any local user can start runs. "
-            "Set HANDEYE_TOKEN to serve on the network.", host,
-        )
-    app = create_app(config, text)
+    if app.state.api_token.created:
+        print(first_start_notice(app.state.api_token), file=sys.stderr, flush=True)
     uvicorn.run(app, host=host, port=port, log_level="info", timeout_graceful_shutdown=5)
     return 0

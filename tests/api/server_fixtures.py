@@ -26,6 +26,7 @@ from service.run.events import Event
 ROOT = Path(__file__).resolve().parents[2]
 SIM_YAML = ROOT / "configs" / "sim.yaml"
 T0 = 1_750_000_000.0  # 2025-06-15T15:06:40Z
+BASE_URL = "http://127.0.0.1"  # a Host the app (bound to the loopback by default) answers to
 
 
 def sim_doc(tmp_path: Path, **api: object) -> dict:
@@ -138,14 +139,17 @@ class FakeRunner:
 class Cell:
     """An app on a temp database, its fake runner and clock, and a TestClient."""
 
-    def __init__(self, tmp_path, runner=None, replay=None, **api):
+    def __init__(self, tmp_path, runner=None, replay=None, bind_host="127.0.0.1", **api):
         self.tmp_path = tmp_path
         self.runner = runner or FakeRunner()
         self.clock = FakeClock()
         self.config, self.text = sim_config(tmp_path, **api)
         self.app = create_app(self.config, self.text, runner=self.runner, clock=self.clock,
-                              replay=replay, scheduler_tick_s=None)
-        self.client = TestClient(self.app)
+                              replay=replay, scheduler_tick_s=None, bind_host=bind_host)
+        self.token = self.app.state.api_token.value
+        self.auth = {"Authorization": f"Bearer {self.token}"}
+        self.client = TestClient(self.app, base_url=BASE_URL, headers=self.auth)
+        self.anon = TestClient(self.app, base_url=BASE_URL)
         self.jobs = self.app.state.jobs
 
     def start(self, body=None, headers=None) -> str:
@@ -229,6 +233,20 @@ class LiveServer:
 
     def log(self) -> str:
         return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
+
+    @property
+    def auth(self) -> dict[str, str]:
+        """The ``Authorization`` header with the service's token (``HANDEYE_TOKEN``, else
+        ``api.token``, else the token file the service generated next to its database)."""
+        token = self.env.get("HANDEYE_TOKEN")
+        if not token:
+            doc = yaml.safe_load(self.config_path.read_text())
+            token = doc["api"].get("token")
+        if not token:
+            db = Path(yaml.safe_load(self.config_path.read_text())["api"]["db_path"])
+            db = db if db.is_absolute() else self.config_path.parent / db
+            token = (db.parent / "api-token").read_text().strip()
+        return {"Authorization": f"Bearer {token}"}
 
     def kill(self) -> None:
         """SIGKILL the server's process group (it and any sim controller it started)."""

@@ -149,13 +149,13 @@ def secured(tmp_path, monkeypatch):
 def test_state_changing_requests_without_token_are_401_with_bearer_challenge(
     secured, method, path
 ):
-    r = secured.client.request(method, path, json={"cron": "0 3 * * *"})
+    r = secured.anon.request(method, path, json={"cron": "0 3 * * *"})
     assert r.status_code == 401
     assert r.headers["www-authenticate"] == "Bearer"
 
 
 def test_wrong_token_is_401(secured):
-    r = secured.client.post("/calibrations", headers={"Authorization": "Bearer wrong"})
+    r = secured.anon.post("/calibrations", headers={"Authorization": "Bearer wrong"})
     assert r.status_code == 401
 
 
@@ -164,22 +164,22 @@ def test_right_token_starts_a_job(secured):
     assert secured.wait(job_id)["state"] == "succeeded"
 
 
-def test_reads_need_no_token(secured):
+def test_reads_need_no_token_on_the_loopback(secured):
     for path in ("/health", "/calibrations", "/schedules", "/metrics"):
-        assert secured.client.get(path).status_code == 200, path
+        assert secured.anon.get(path).status_code == 200, path
 
 
 def test_env_token_wins_over_config_token(tmp_path, monkeypatch):
     monkeypatch.setenv("HANDEYE_TOKEN", "from-env")
     c = Cell(tmp_path, token=TOKEN)
-    assert c.client.post("/calibrations", headers=AUTH).status_code == 401
-    r = c.client.post("/calibrations", headers={"Authorization": "Bearer from-env"})
+    assert c.anon.post("/calibrations", headers=AUTH).status_code == 401
+    r = c.anon.post("/calibrations", headers={"Authorization": "Bearer from-env"})
     assert r.status_code == 202
     c.finish()
 
 
 def test_missing_token_is_401_before_body_validation(secured):
-    r = secured.client.post("/calibrations", json={"n_poses": 1})
+    r = secured.anon.post("/calibrations", json={"n_poses": 1})
     assert r.status_code == 401
 
 

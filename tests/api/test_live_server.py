@@ -107,10 +107,9 @@ def test_served_service_with_env_token_rejects_an_anonymous_post(cell_yaml):
         s.stop()
 
 
-def test_serve_refuses_a_network_host_without_a_token(cell_yaml, capsys, monkeypatch):
-    monkeypatch.delenv("HANDEYE_TOKEN", raising=False)
-    assert serve(str(cell_yaml), host="0.0.0.0", port=1) == 2
-    assert "HANDEYE_TOKEN" in capsys.readouterr().err
+def test_served_service_without_a_configured_token_rejects_an_anonymous_post(server):
+    r = httpx.post(f"{server.url}/calibrations", json={})
+    assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
 
 
 def test_serve_reports_a_bad_config_with_exit_code_2(tmp_path, capsys):
@@ -129,7 +128,7 @@ def calibrated(tmp_path_factory):
     cell_yaml = write_config(tmp_path_factory.mktemp("calibrated"))
     server = LiveServer(cell_yaml).start()
     try:
-        r = httpx.post(f"{server.url}/calibrations", json={"n_poses": 8})
+        r = httpx.post(f"{server.url}/calibrations", json={"n_poses": 8}, headers=server.auth)
         assert r.status_code == 202
         job_id = r.json()["id"]
         events = sse_events(f"{server.url}/calibrations/{job_id}/events")
@@ -168,7 +167,7 @@ def test_one_click_result_is_published_as_the_active_transform(calibrated):
 
 def test_verify_run_measures_the_drift_of_the_active_transform(calibrated):
     server, cell_yaml, _, _ = calibrated
-    r = httpx.post(f"{server.url}/calibrations", json={"mode": "verify"})
+    r = httpx.post(f"{server.url}/calibrations", json={"mode": "verify"}, headers=server.auth)
     assert r.status_code == 202, r.text
     events = sse_events(f"{server.url}/calibrations/{r.json()['id']}/events")
     assert events[-1][1]["state"] == "succeeded", events[-3:]
@@ -184,19 +183,22 @@ def test_verify_run_measures_the_drift_of_the_active_transform(calibrated):
 
 @needs_runner
 def test_second_post_during_a_run_is_409(server):
-    job_id = httpx.post(f"{server.url}/calibrations", json={"n_poses": 6}).json()["id"]
-    r = httpx.post(f"{server.url}/calibrations", json={"n_poses": 6})
+    job_id = httpx.post(f"{server.url}/calibrations", json={"n_poses": 6},
+                        headers=server.auth).json()["id"]
+    r = httpx.post(f"{server.url}/calibrations", json={"n_poses": 6}, headers=server.auth)
     assert r.status_code == 409 and r.json()["job_id"] == job_id
-    httpx.post(f"{server.url}/calibrations/{job_id}/cancel", timeout=30)
+    httpx.post(f"{server.url}/calibrations/{job_id}/cancel", timeout=30, headers=server.auth)
     wait_state(server, job_id, ("cancelled", "succeeded", "failed"))
 
 
 @needs_runner
 def test_cancel_mid_run_stops_the_arm_and_keeps_the_log(server):
-    job_id = httpx.post(f"{server.url}/calibrations", json={"n_poses": 8}).json()["id"]
+    job_id = httpx.post(f"{server.url}/calibrations", json={"n_poses": 8},
+                        headers=server.auth).json()["id"]
     events = sse_events(f"{server.url}/calibrations/{job_id}/events", until=first_pose)
     assert events[-1][0] == "pose", events[-3:]
-    r = httpx.post(f"{server.url}/calibrations/{job_id}/cancel", timeout=30)
+    r = httpx.post(f"{server.url}/calibrations/{job_id}/cancel", timeout=30,
+                   headers=server.auth)
     assert r.status_code in (200, 202), r.text
     job = wait_state(server, job_id, ("cancelled", "succeeded", "failed"), timeout_s=30)
     assert job["state"] == "cancelled"
@@ -208,7 +210,8 @@ def test_cancel_mid_run_stops_the_arm_and_keeps_the_log(server):
 def test_restart_during_a_run_marks_the_job_interrupted(cell_yaml):
     first = LiveServer(cell_yaml).start()
     try:
-        job_id = httpx.post(f"{first.url}/calibrations", json={"n_poses": 8}).json()["id"]
+        job_id = httpx.post(f"{first.url}/calibrations", json={"n_poses": 8},
+                            headers=first.auth).json()["id"]
         events = sse_events(f"{first.url}/calibrations/{job_id}/events", until=first_pose)
         assert events[-1][0] == "pose", events[-3:]
     finally:

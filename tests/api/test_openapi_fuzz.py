@@ -30,7 +30,7 @@ CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance,
 _TMP = Path(tempfile.mkdtemp(prefix="handeye-fuzz-"))
 _config, _text = sim_config(_TMP, token=TOKEN)
 app = create_app(_config, _text, runner=FakeRunner(), clock=FakeClock(), replay=fake_replay,
-                 scheduler_tick_s=None)
+                 scheduler_tick_s=None, bind_host="testserver")
 schema = schemathesis.openapi.from_asgi("/openapi.json", app)
 
 
