@@ -381,6 +381,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "sim-controller":
         return cmd_sim_controller(argparse.Namespace(), argv[1:])
+    from service.redaction import install_log_redaction
+
+    install_log_redaction()
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:

@@ -33,6 +33,7 @@ _YAML_LINE = re.compile(
     r"^(?P<lead>\s*(?:-\s+)?)(?P<key>\"[^\"]*\"|'[^']*'|[^\s:#'\"][^:#]*?)\s*:"
     r"(?P<gap>[ \t]+|$)(?P<rest>.*)$"
 )
+_QUOTED = re.compile(r"'(?:[^']|'')*'(?=\s|$)|\"(?:[^\"\\]|\\.)*\"(?=\s|$)")
 _TEXT_PAIR = re.compile(
     r"(?P<key>[\"']?[\w.-]*(?:token|passw(?:or)?d|passphrase|secret|api[_-]?key|credential|"
     r"private[_-]?key)[\w.-]*[\"']?\s*[:=]\s*)(?P<q>[\"']?)(?P<val>[^\s\"',;}]+)",
@@ -133,9 +134,13 @@ def _redact_yaml_lines(text: str) -> str:
             continue
         rest = m.group("rest")
         value, comment = rest, ""
-        if rest[:1] not in ("'", '"'):
-            value, sep, after = rest.partition(" #")
-            comment = f" #{after}" if sep else ""
+        quoted = _QUOTED.match(rest)
+        if quoted:
+            value, comment = rest[:quoted.end()], rest[quoted.end():]
+        elif rest[:1] not in ("'", '"'):
+            hash_at = re.search(r"\s+#", rest)
+            if hash_at:
+                value, comment = rest[:hash_at.start()], rest[hash_at.start():]
         value = value.strip()
         if value == "" or _YAML_NON_SECRET.match(value) or value in (f"'{REDACTED}'", REDACTED):
             out.append(line)
@@ -165,7 +170,7 @@ def redact_yaml_text(text: str, extra: Iterable[str] = ()) -> str:
         doc = None
         secrets_in_doc: list[str] = []
     else:
-        secrets_in_doc = _secret_values(doc)
+        secrets_in_doc = [v for v in _secret_values(doc) if v != REDACTED]
     out = _redact_yaml_lines(text)
     for value in sorted({*secrets_in_doc, *extra}, key=len, reverse=True):
         if len(value) >= MIN_SECRET_LEN and value in out:

@@ -47,7 +47,7 @@ from service.api.origins import bound_host_names, is_loopback
 from service.api.scheduler import Scheduler, iso, validate_cron
 from service.api.store import FINAL_STATES, Store, jsonable
 from service.config import CellConfig, ConfigError, config_text, load_config
-from service.redaction import install_log_redaction
+from service.redaction import install_log_redaction, redact
 
 try:
     from service.run.runner import run_calibration
@@ -327,7 +327,7 @@ def create_app(
     )
 
     def public_job(job: dict, authed: bool = True) -> dict:
-        out = _job_record(job)
+        out = redact(_job_record(job))
         return out if authed else anonymous_view(out, output_roots)
 
     def _job_record(job: dict) -> dict:
@@ -428,7 +428,7 @@ def create_app(
             after = 0
         return StreamingResponse(
             _sse(store, jobs, job_id, after,
-                 (lambda d: d) if authed else (lambda d: anonymous_view(d, output_roots))),
+                 redact if authed else (lambda d: anonymous_view(redact(d), output_roots))),
             media_type="text/event-stream",
             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
         )
@@ -461,7 +461,7 @@ def create_app(
             jobs.activate(job_id)
         except ValueError as e:
             raise HTTPException(409, str(e)) from None
-        return transform_payload()
+        return redact(transform_payload())
 
     @app.get("/transform", tags=["transform"],
              responses={404: {"description": "no active transform yet"}, **read_responses})
@@ -470,6 +470,7 @@ def create_app(
         payload = transform_payload()
         if payload is None:
             raise HTTPException(404, "no active transform; run and accept a calibration first")
+        payload = redact(payload)
         return payload if authed else anonymous_view(payload, output_roots)
 
     # replays ------------------------------------------------------------------
@@ -610,7 +611,7 @@ def _run_replay(replay: Callable | None, path: str | Path, shown: str | Path) ->
     except Exception as e:
         log.exception("replay of %s failed", shown)
         raise HTTPException(422, f"cannot replay {shown}: {type(e).__name__}: {e}") from None
-    return jsonable(report.to_dict() if hasattr(report, "to_dict") else report)
+    return redact(jsonable(report.to_dict() if hasattr(report, "to_dict") else report))
 
 
 def _sse_frame(kind: str, data: dict, event_id: int | None = None) -> str:
@@ -629,10 +630,10 @@ async def _sse(store: Store, jobs: JobManager, job_id: str, after: int,
             yield _sse_frame(e["kind"],
                              view({k: e[k] for k in ("kind", "message", "data", "t_s")}), e["id"])
         if job is None or job["state"] in FINAL_STATES:
-            yield _sse_frame("end", {
+            yield _sse_frame("end", view({
                 "id": job_id, "state": job["state"] if job else None,
                 "error": job["error"] if job else None,
-            })
+            }))
             return
         waited = 0.0
         while jobs.changes == seen and waited < 1.0:

@@ -22,6 +22,7 @@ from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata, 
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from service.log.recording import CONFIG_ATTACHMENT, FOXGLOVE_DISTORTION, RUN_METADATA
+from service.redaction import redact, redact_yaml_text
 from solver.problem import Detection, Intrinsics
 from solver.transforms import make_transform, matrix_from_quat
 
@@ -358,11 +359,12 @@ def read_run(path: str | Path) -> RunLog:
     if not has_samples and col.metadata is None:
         cut = ", or cut off before its first record" if not (complete and col.footer) else ""
         raise LogError(f"{path}: no /handeye/samples channel (not a handeye run log{cut})")
-    metadata = dict(col.metadata or {})
+    metadata = redact(dict(col.metadata or {}))
     config_text = col.config_text
     if config_text is None:
         config_text = metadata.get("config_yaml")
     metadata.pop("config_yaml", None)
+    config_text = redact_yaml_text(config_text) if config_text else config_text  # old logs
     return RunLog(
         config_text=config_text,
         metadata=metadata,

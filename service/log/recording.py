@@ -23,7 +23,10 @@ topic                schema                     content
 ==================== ========================== ==========================================
 
 Plus metadata record ``handeye.run`` (``software_version``, ``config_yaml``
-and the caller's keys) and attachment ``config.yaml`` (the config verbatim).
+and the caller's keys) and attachment ``config.yaml`` (the config verbatim,
+but for its secrets: ``api.token`` and every key named like a token, password
+or secret read ``<redacted>``, see :mod:`service.redaction`; so do secrets in
+events, results and metadata).
 Times are host-clock nanoseconds (``time.time_ns()``); a frame's messages all
 carry its capture time ``t_ns`` as log time and header stamp.
 """
@@ -62,6 +65,7 @@ from foxglove.messages import (
     Vector3,
 )
 
+from service.redaction import redact, redact_text, redact_yaml_text
 from solver.problem import Detection, Intrinsics
 from solver.transforms import quat_from_matrix, transform_to_pose
 
@@ -199,7 +203,8 @@ class RunRecorder:
     Parameters
     ----------
     path : the ``.mcap`` file to create (must not exist; parents are created).
-    config_text : the config file verbatim (metadata + ``config.yaml`` attachment).
+    config_text : the config file (metadata + ``config.yaml`` attachment), secrets
+        redacted.
     software_version : handeye version that made the run.
     metadata : further ``handeye.run`` metadata (run id, setup, operator...).
 
@@ -227,12 +232,13 @@ class RunRecorder:
         options = MCAPWriteOptions(compression=MCAPCompression.Lz4, chunk_size=CHUNK_SIZE_BYTES)
         self._writer = foxglove.open_mcap(self.path, context=self.context, writer_options=options)
         now = time.time_ns()
-        meta = {str(k): str(v) for k, v in (metadata or {}).items()}
-        meta.update(software_version=str(software_version), config_yaml=str(config_text))
+        config_text = redact_yaml_text(str(config_text))
+        meta = {str(k): str(v) for k, v in redact(dict(metadata or {})).items()}
+        meta.update(software_version=str(software_version), config_yaml=config_text)
         self._writer.write_metadata(RUN_METADATA, meta)
         self._writer.attach(
             log_time=now, create_time=now, name=CONFIG_ATTACHMENT,
-            media_type="application/yaml", data=str(config_text).encode("utf-8"),
+            media_type="application/yaml", data=config_text.encode("utf-8"),
         )
         ctx = self.context
         self._image = CompressedImageChannel("/camera/image", context=ctx)
@@ -269,6 +275,7 @@ class RunRecorder:
         if key not in _LEVELS:
             raise ValueError(f"unknown event level {level!r}; expected one of {sorted(_LEVELS)}")
         t = time.time_ns() if t_ns is None else int(t_ns)
+        message, data = redact_text(str(message)), redact(data)
         with self._lock:
             self._check_open()
             self._log.log(
@@ -383,7 +390,7 @@ class RunRecorder:
         t = time.time_ns() if t_ns is None else int(t_ns)
         with self._lock:
             self._check_open()
-            self._json(self._result, result, t)
+            self._json(self._result, redact(result), t)
             self._writer.flush()
 
     def close(self) -> None:
