@@ -40,6 +40,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from service.api.anonymous import anonymous_view
 from service.api.auth import first_start_notice, resolve_token
+from service.api.files import NOT_A_RUN_LOG, NotARunLogError, check_upload_name, resolve_run_log
 from service.api.guard import GuardPolicy, HostGuard, RequestGuard
 from service.api.jobs import JobManager, NoActiveTransformError, RobotBusyError
 from service.api.metrics import CONTENT_TYPE, render_metrics
@@ -477,11 +478,14 @@ def create_app(
 
     @secured.post(
         "/replays", tags=["audit"], openapi_extra={"requestBody": _REPLAY_BODY},
-        responses={404: {"description": "no such file"}, 415: {"description": "bad media type"},
-                   422: {"description": "not a usable run log"}},
+        responses={413: {"description": "body larger than api.max_body_bytes (JSON) or "
+                                        "api.max_upload_bytes (upload)"},
+                   415: {"description": "bad media type"},
+                   422: {"description": "not a run log of this service, or not a usable one"}},
     )
     async def replay_log(request: Request) -> Any:
-        """Re-solve a recorded run (a file on the server, or an upload) and compare results."""
+        """Re-solve a recorded run (one of this service's run logs under ``output.dir``, or an
+        upload) and compare results. Any path that is not such a run log gets one answer."""
         media = request.headers.get("content-type", "").split(";")[0].strip().lower()
         if media == "application/json":
             try:
@@ -493,7 +497,11 @@ def create_app(
                 ) from None
             except ValueError as e:
                 raise _validation_error(("body",), f"invalid JSON: {e}") from None
-            return await run_in_threadpool(_run_replay, replay, path, path)
+            try:
+                real = resolve_run_log(path, config.output.dir)
+            except NotARunLogError as e:
+                raise _validation_error(("body", "mcap_path"), str(e)) from None
+            return await run_in_threadpool(_run_replay, replay, real, path)
         if media == "multipart/form-data":
             try:
                 parts = parse_multipart(await request.body(), request.headers["content-type"])
@@ -502,8 +510,12 @@ def create_app(
             if "file" not in parts:
                 raise _validation_error(("body", "file"), "Field required")
             filename, content = parts["file"]
+            try:
+                filename = check_upload_name(filename)
+            except ValueError as e:
+                raise _validation_error(("body", "file"), str(e)) from None
             with tempfile.TemporaryDirectory(prefix="handeye-replay-") as tmp:
-                upload = Path(tmp) / (Path(filename or "upload.mcap").name or "upload.mcap")
+                upload = Path(tmp) / "upload.mcap"
                 upload.write_bytes(content)
                 return await run_in_threadpool(
                     _run_replay, replay, upload, filename or "uploaded file"
@@ -600,8 +612,8 @@ def _run_replay(replay: Callable | None, path: str | Path, shown: str | Path) ->
             raise HTTPException(503, f"replay is not available in this build: {e}") from None
     try:
         report = replay(path)
-    except FileNotFoundError:
-        raise HTTPException(404, f"no such file on the server: {shown}") from None
+    except FileNotFoundError:  # removed since it was resolved
+        raise _validation_error(("body", "mcap_path"), NOT_A_RUN_LOG) from None
     except IsADirectoryError:
         raise HTTPException(422, f"{shown} is a directory, not an MCAP file") from None
     except OSError as e:

@@ -373,21 +373,24 @@ def replays(tmp_path):
 
 
 def test_replay_of_a_server_file_returns_the_audit(replays, tmp_path):
-    log = tmp_path / "run.mcap"
+    log = tmp_path / "runs" / "run.mcap"
+    log.parent.mkdir()
     log.write_bytes(b"\x89MCAP0\r\nrest")
     r = replays.client.post("/replays", json={"mcap_path": str(log)})
     assert r.status_code == 200
     assert r.json()["agree"] is True
 
 
-def test_replay_of_a_missing_file_is_404(replays, tmp_path):
-    r = replays.client.post("/replays", json={"mcap_path": str(tmp_path / "gone.mcap")})
-    assert r.status_code == 404
-    assert "gone.mcap" in r.json()["detail"]
+def test_replay_of_a_missing_file_is_422_not_a_run_log(replays, tmp_path):
+    r = replays.client.post("/replays", json={"mcap_path": str(tmp_path / "runs/gone.mcap")})
+    assert r.status_code == 422
+    assert r.json()["detail"][0]["loc"] == ["body", "mcap_path"]
+    assert "not a run log of this service" in r.json()["detail"][0]["msg"]
 
 
 def test_replay_of_a_bad_file_is_422_with_the_reason(replays, tmp_path):
-    bad = tmp_path / "bad.mcap"
+    bad = tmp_path / "runs" / "bad.mcap"
+    bad.parent.mkdir()
     bad.write_bytes(b"hello")
     r = replays.client.post("/replays", json={"mcap_path": str(bad)})
     assert r.status_code == 422
