@@ -30,22 +30,33 @@ from importlib import metadata
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Body, Depends, FastAPI, HTTPException, Query, Request, Response
+from fastapi import (
+    APIRouter,
+    Body,
+    Depends,
+    FastAPI,
+    Header,
+    HTTPException,
+    Query,
+    Request,
+    Response,
+)
 from fastapi import Path as PathParam
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, ValidationError, field_validator
 
 from service.api.anonymous import anonymous_view
 from service.api.auth import first_start_notice, resolve_token
+from service.api.errors import validation_error_handler
 from service.api.files import NOT_A_RUN_LOG, NotARunLogError, check_upload_name, resolve_run_log
 from service.api.guard import GuardPolicy, HostGuard, RequestGuard
 from service.api.jobs import JobManager, NoActiveTransformError, RobotBusyError
 from service.api.metrics import CONTENT_TYPE, render_metrics
 from service.api.origins import bound_host_names, is_loopback
-from service.api.scheduler import Scheduler, iso, validate_cron
+from service.api.scheduler import CRON_PATTERN, Scheduler, iso, validate_cron
 from service.api.store import FINAL_STATES, Store, jsonable
 from service.config import CellConfig, ConfigError, config_text, load_config
 from service.redaction import install_log_redaction, redact
@@ -58,6 +69,7 @@ except ImportError:
 log = logging.getLogger("handeye.api")
 
 SSE_POLL_S = 0.05
+MAX_EVENT_ID = 2**63 - 1  # SQLite's largest row id
 SSE_HEARTBEAT_S = 15.0
 CANCEL_WAIT_S = 10.0
 
@@ -123,10 +135,11 @@ class JobPage(BaseModel):
 
 
 class ScheduleRequest(_Body):
-    cron: str = Field(description="5-field cron expression in the server's local time zone",
-                      examples=["*/5 * * * *"])
+    cron: str = Field(description="5-field cron expression in the server's local time zone; "
+                      "it must fire within 5 years (no 30 February)",
+                      examples=["*/5 * * * *"], pattern=CRON_PATTERN, max_length=200)
     mode: Literal["verify", "recalibrate"] = "verify"
-    enabled: bool = True
+    enabled: StrictBool = True
 
     @field_validator("cron")
     @classmethod
@@ -292,6 +305,7 @@ def create_app(
     app.state.scheduler = scheduler
     app.state.api_token = api_token
     _install_guards(app, config, bind_host)
+    app.add_exception_handler(RequestValidationError, validation_error_handler)
     bearer = BEARER
 
     def has_token(credentials: HTTPAuthorizationCredentials | None) -> bool:
@@ -323,8 +337,12 @@ def create_app(
 
     secured = APIRouter(
         dependencies=[Depends(require_token)],
-        responses={400: {"description": "a body that cannot be decoded"},
-                   401: {"description": "missing or wrong bearer token"}},
+        responses={400: {"description": "a body that cannot be decoded, or a Host header "
+                                        "that names no address of this service"},
+                   401: {"description": "missing or wrong bearer token"},
+                   403: {"description": "a request from a web page of a foreign Origin"},
+                   413: {"description": "a body larger than api.max_body_bytes"},
+                   415: {"description": "a body that is not application/json"}},
     )
 
     def public_job(job: dict, authed: bool = True) -> dict:
@@ -416,17 +434,17 @@ def create_app(
                          "the last event is `end` with the final state"},
                    404: {"description": "unknown job"}, **read_responses},
     )
-    async def calibration_events(job_id: str, request: Request, authed: Reader
-                                 ) -> StreamingResponse:
+    async def calibration_events(
+        job_id: str, authed: Reader,
+        last_event_id: Annotated[int | None, Header(
+            ge=0, le=MAX_EVENT_ID, description="resume after this event id")] = None,
+    ) -> StreamingResponse:
         """Server-Sent Events of a run: past events first, then live ones, then ``end``.
 
         Every event has an ``id:``; reconnecting with ``Last-Event-ID`` resumes after it.
         """
         get_job_or_404(job_id)
-        try:
-            after = int(request.headers.get("last-event-id", "0"))
-        except ValueError:
-            after = 0
+        after = last_event_id or 0
         return StreamingResponse(
             _sse(store, jobs, job_id, after,
                  redact if authed else (lambda d: anonymous_view(redact(d), output_roots))),

@@ -44,7 +44,8 @@ def short_errors(errors: list[dict]) -> list[dict]:
         loc = [p if isinstance(p, int) else _cut(str(p), MAX_INPUT_CHARS)
                for p in err.get("loc", ())]
         item: dict[str, Any] = {"type": str(err.get("type", "value_error")), "loc": loc,
-                                "msg": _cut(str(err.get("msg", "")), MAX_MSG_CHARS)}
+                                "msg": _cut(str(err.get("msg", "")).removeprefix("Value error, "),
+                                            MAX_MSG_CHARS)}
         if "input" in err:
             shown, value = safe_input(err["input"])
             if shown:

@@ -19,7 +19,7 @@ from collections.abc import Callable
 from datetime import UTC, datetime, tzinfo
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
-from croniter import croniter
+from croniter import CroniterError, croniter
 
 from service.api.jobs import JobManager, NoActiveTransformError, RobotBusyError
 from service.api.store import Store
@@ -27,6 +27,8 @@ from service.api.store import Store
 log = logging.getLogger("handeye.scheduler")
 
 SCHEDULE_MODES = ("verify", "recalibrate")
+CRON_HORIZON_YEARS = 5  # a valid cron must fire within this (29 February does, every 4 years)
+CRON_PATTERN = r"^\s*[0-9A-Za-z*/,?#-]+(?:\s+[0-9A-Za-z*/,?#-]+){4}\s*$"
 
 
 def local_timezone() -> tzinfo:
@@ -46,7 +48,8 @@ def local_timezone() -> tzinfo:
 
 
 def validate_cron(expr: str) -> str:
-    """``expr`` normalised to single spaces; ValueError naming the problem."""
+    """``expr`` normalised to single spaces; ValueError naming the problem, also for an
+    expression that never fires (``0 0 30 2 *``)."""
     fields = expr.split()
     if len(fields) != 5:
         raise ValueError(
@@ -55,6 +58,14 @@ def validate_cron(expr: str) -> str:
     norm = " ".join(fields)
     if not croniter.is_valid(norm):
         raise ValueError(f"{norm!r} is not a valid cron expression")
+    try:
+        croniter(norm, datetime.now(UTC), max_years_between_matches=CRON_HORIZON_YEARS
+                 ).get_next(float)
+    except (CroniterError, ValueError, OverflowError):
+        raise ValueError(
+            f"{norm!r} never fires: no date matches it within {CRON_HORIZON_YEARS} years "
+            "(e.g. 30 February)"
+        ) from None
     return norm
 
 
