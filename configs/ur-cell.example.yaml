@@ -92,9 +92,15 @@ output:
   dir: /var/lib/handeye/runs
 
 api:
-  token: null                # set HANDEYE_TOKEN in the environment instead of writing it here
+  token: null                # or HANDEYE_TOKEN; null: generated at the first start, stored
+                             # owner-only next to db_path (handeye token prints it)
   db_path: /var/lib/handeye/handeye.sqlite
   auto_activate: true
+  allowed_hosts: []          # names/addresses clients use besides the bind address (e.g. cell-7.local)
+  allowed_origins: []        # web HMIs elsewhere that may post (e.g. http://hmi.local:8080)
+  read_requires_token: null  # null: reads need the token when served on a network address
+  max_body_bytes: 1048576    # JSON bodies; larger ones get a 413
+  max_upload_bytes: 268435456  # run logs uploaded to /replays
   verify:
     n_poses: 4
     drift_threshold_mm: 1.0

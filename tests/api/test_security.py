@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import os
+import re
 import stat
 
 import httpx
@@ -279,3 +280,29 @@ def test_serve_prints_the_generated_token_once_at_the_first_start(tmp_path):
         second.stop()
     assert token not in second.log()
     assert os.stat(tmp_path / TOKEN_FILE).st_mode & 0o077 == 0
+
+
+# config -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("key,value,named", [
+    ("allowed_origins", ["*"], "api.allowed_origins"),
+    ("allowed_origins", ["hmi.local"], "api.allowed_origins"),
+    ("allowed_origins", ["http://hmi.local/path"], "api.allowed_origins"),
+    ("allowed_hosts", ["http://cell-7.local"], "api.allowed_hosts"),
+    ("allowed_hosts", ["cell-7.local:8000"], "api.allowed_hosts"),
+    ("max_body_bytes", 10, "api.max_body_bytes"),
+    ("read_requires_token", "sometimes", "api.read_requires_token"),
+])
+def test_bad_api_security_settings_name_the_key(tmp_path, key, value, named):
+    from service.config import ConfigError, parse_config
+
+    with pytest.raises(ConfigError, match=re.escape(named)):
+        parse_config(sim_doc(tmp_path, **{key: value}), source="cell.yaml")
+
+
+def test_allowed_origins_are_normalised(tmp_path):
+    from service.config import parse_config
+
+    config = parse_config(sim_doc(tmp_path, allowed_origins=["HTTP://HMI.local:80/"]))
+    assert config.api.allowed_origins == ["http://hmi.local"]
