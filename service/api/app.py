@@ -244,7 +244,6 @@ def _reader(
 Reader = Annotated[bool, Depends(_reader)]
 
 
-
 def create_app(
     config: CellConfig, config_text: str, *, runner: Callable | None = run_calibration,
     clock: Callable[[], float] = time.time, replay: Callable | None = None,

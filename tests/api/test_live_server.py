@@ -77,7 +77,7 @@ def wait_state(server: LiveServer, job_id: str, states: tuple[str, ...],
                timeout_s: float = RUN_TIMEOUT_S) -> dict:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        job = httpx.get(f"{server.url}/calibrations/{job_id}").json()
+        job = httpx.get(f"{server.url}/calibrations/{job_id}", headers=server.auth).json()
         if job["state"] in states:
             return job
         time.sleep(0.2)
@@ -146,7 +146,7 @@ def test_one_click_run_streams_its_progress_until_it_succeeds(calibrated):
 
 def test_one_click_result_recovers_the_simulated_truth(calibrated):
     server, cell_yaml, job_id, _ = calibrated
-    job = httpx.get(f"{server.url}/calibrations/{job_id}").json()
+    job = httpx.get(f"{server.url}/calibrations/{job_id}", headers=server.auth).json()
     result = job["result"]
     assert result["accepted"], result["why"]
     config = parse_config(yaml.safe_load(cell_yaml.read_text()))
@@ -158,7 +158,7 @@ def test_one_click_result_recovers_the_simulated_truth(calibrated):
 
 def test_one_click_result_is_published_as_the_active_transform(calibrated):
     server, _, job_id, _ = calibrated
-    job = httpx.get(f"{server.url}/calibrations/{job_id}").json()
+    job = httpx.get(f"{server.url}/calibrations/{job_id}", headers=server.auth).json()
     transform = httpx.get(f"{server.url}/transform").json()
     assert transform["job_id"] == job_id
     np.testing.assert_allclose(transform["matrix"], job["result"]["T_base_camera"])
@@ -171,7 +171,7 @@ def test_verify_run_measures_the_drift_of_the_active_transform(calibrated):
     assert r.status_code == 202, r.text
     events = sse_events(f"{server.url}/calibrations/{r.json()['id']}/events")
     assert events[-1][1]["state"] == "succeeded", events[-3:]
-    job = httpx.get(f"{server.url}/calibrations/{r.json()['id']}").json()
+    job = httpx.get(f"{server.url}/calibrations/{r.json()['id']}", headers=server.auth).json()
     drift = job["result"]["drift"]
     verify = parse_config(yaml.safe_load(cell_yaml.read_text())).api.verify
     assert drift["translation_mm"] <= verify.drift_threshold_mm
@@ -218,7 +218,7 @@ def test_restart_during_a_run_marks_the_job_interrupted(cell_yaml):
         first.kill()
     second = LiveServer(cell_yaml).start()
     try:
-        job = httpx.get(f"{second.url}/calibrations/{job_id}").json()
+        job = httpx.get(f"{second.url}/calibrations/{job_id}", headers=second.auth).json()
         assert job["state"] == "interrupted"
         assert job["mcap_path"] and Path(job["mcap_path"]).is_file()
         assert httpx.get(f"{second.url}/health").json()["robot_busy"] is False

@@ -273,8 +273,9 @@ def test_serve_prints_the_generated_token_once_at_the_first_start(tmp_path):
     try:
         assert httpx.post(f"{second.url}/calibrations", json={"mode": "verify"}).status_code \
             == 401
+        assert second.auth == {"Authorization": f"Bearer {token}"}
         r = httpx.post(f"{second.url}/calibrations", json={"mode": "verify"},
-                       headers={"Authorization": f"Bearer {token}"})
+                       headers=second.auth)
         assert r.status_code == 409  # authorised; nothing to verify yet
     finally:
         second.stop()
