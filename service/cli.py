@@ -494,6 +494,17 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return serve(args.config, host=args.host, port=args.port)
 
 
+def cmd_token(args: argparse.Namespace) -> int:
+    from service.api.auth import resolve_token
+    from service.config import load_config
+
+    token = resolve_token(load_config(args.config))
+    made = " (generated now)" if token.created else ""
+    print(f"handeye token: from {token.source}{made}", file=sys.stderr)
+    print(token.value)
+    return 0
+
+
 def cmd_sim_controller(args: argparse.Namespace, rest: list[str]) -> int:
     from service.sim.controller import main as sim_main
 
@@ -726,6 +737,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--port", type=int, default=8000)
     s.set_defaults(func=cmd_serve)
 
+    s = sub.add_parser("token", help="print the REST API's bearer token (generated and stored "
+                                     "owner-only next to the database when none is configured)")
+    s.add_argument("--config", default="configs/sim.yaml", help="cell config YAML")
+    s.set_defaults(func=cmd_token)
+
     s = sub.add_parser("sim-controller", add_help=False,
                        help="run the simulated UR controller (see handeye sim-controller -h)")
     s.set_defaults(func=None)
@@ -739,6 +755,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "sim-controller":
         return cmd_sim_controller(argparse.Namespace(), argv[1:])
+    from service.redaction import install_log_redaction
+
+    install_log_redaction()
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
