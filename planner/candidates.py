@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from planner.bodies import Capsules, ToolBodySizes, camera_capsule, plate_capsules
 from planner.kinematics import branch_of, fk, wrap_to_pi
 from planner.models import URModel
 from planner.ordering import nearest_copies, plan_window
@@ -205,6 +206,18 @@ def mount_points(
         outline = target_outline(target)
         return outline @ Y[:3, :3].T + Y[:3, 3], np.asarray(X, dtype=float)
     return np.asarray(X, dtype=float)[:3, 3].reshape(1, 3), None
+
+
+def mount_capsules(
+    setup: Setup, X: Array, Y: Array, target: TargetSpec, sizes: ToolBodySizes
+) -> Capsules:
+    """The body riding on the flange as capsules in the flange frame [m]: the
+    target plate (eye-to-hand, from ``Y`` = ``T_flange_target``) or the camera
+    body (eye-in-hand, from ``X`` = ``T_flange_camera``)."""
+    if setup == "eye_to_hand":
+        Y = np.asarray(Y, dtype=float)
+        return plate_capsules(target_outline(target) @ Y[:3, :3].T + Y[:3, 3], sizes)
+    return camera_capsule(X, sizes)
 
 
 def _dh_links(model: URModel, q: Array) -> Array:
@@ -497,6 +510,7 @@ def generate_candidates(request: PlanRequest, batch: int = 0) -> CandidateSet:
     reasons = check_configurations(
         r.model, q_near[keep[idx]], q_home, r.envelope, T_base_camera=T_base_camera,
         tool_points_flange=tool,
+        tool_capsules_flange=mount_capsules(r.setup, X, Y, r.target, r.tool_bodies),
     )
     for k, q, reason in zip(sel, q_near[keep[idx]], reasons, strict=True):
         if reason:

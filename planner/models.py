@@ -25,6 +25,25 @@ not). Wrist 3 of the UR3 and UR3e turns without limit: its limits are
 Payload is the rated payload (UR10e: the 12.5 kg rating of arms built since
 2022; earlier arms are rated 10 kg); reach is the data-sheet reach from the
 base axis to the flange.
+
+Link capsules (``URModel.link_capsules``): the links' surfaces as capsules
+(segment + radius, see :mod:`planner.bodies`) in the DH frame of the link
+(frame i moves with joint i; 0 is the base), derived by
+``benchmarks/ur_link_capsules.py`` from UR's collision meshes in
+``UniversalRobots/Universal_Robots_ROS2_Description`` release 2.4.5 (commit
+2221ec0): ``meshes/<model>/collision/{base,shoulder,upperarm,forearm,wrist1,
+wrist2,wrist3}.stl``, placed by ``config/<model>/default_kinematics.yaml``,
+``visual_parameters.yaml`` and the ``<collision><origin>`` of
+``urdf/ur_macro.xacro`` (the UR16e uses the UR10e meshes but for its own upper
+arm and forearm, the UR30 the UR20's likewise, as those files say). Each link
+is covered by capsules on its joint axes and (upper arm, forearm) on its tube;
+the mesh surface (sampled every 3 mm) is inside them, radii rounded up to the
+millimetre. The collision meshes are convex hulls (the UR5e upper arm: a slab
+120 mm wide and 150 mm deep along the joint axis, the hull of its two joint
+housings), so a tube is covered by 2-3 parallel capsules (UR5e upper arm 3 x
+67 mm, forearm 59-65 mm, wrists 46-54 mm); the ``*_radius`` figures of
+``physical_parameters.yaml`` are marked there as hand-measured or not to be
+used, so they are not taken.
 """
 
 from __future__ import annotations
@@ -63,6 +82,9 @@ class URModel:
         Rated payload [kg].
     reach_m : float
         Data-sheet reach [m].
+    link_capsules : tuple of LinkCapsule
+        The links' surfaces as capsules in their DH frames (see the module
+        docstring for where they come from).
     """
 
     name: str
@@ -74,6 +96,222 @@ class URModel:
     qd_max: tuple[float, ...]
     payload_kg: float
     reach_m: float
+    link_capsules: tuple[LinkCapsule, ...] = ()
+
+
+@dataclass(frozen=True)
+class LinkCapsule:
+    """One capsule of a link's surface.
+
+    Attributes
+    ----------
+    frame : DH frame the capsule is fixed in (0 base ... 6 flange/wrist 3).
+    name : e.g. ``"upper arm tube"``.
+    a_m, b_m : (3,) segment ends in that frame [m].
+    radius_m : radius [m].
+    """
+
+    frame: int
+    name: str
+    a_m: tuple[float, float, float]
+    b_m: tuple[float, float, float]
+    radius_m: float
+
+
+_LINK_NAMES = ("base", "shoulder", "upper arm", "forearm", "wrist 1", "wrist 2", "wrist 3")
+
+
+def _capsules(rows: tuple) -> tuple[LinkCapsule, ...]:
+    return tuple(
+        LinkCapsule(frame, f"{_LINK_NAMES[frame]} {part}" if part != "base" else "base",
+                    a, b, r)
+        for frame, part, a, b, r in rows
+    )
+
+
+# (frame, part, a [m], b [m], radius [m]) printed by benchmarks/ur_link_capsules.py
+# fmt: off
+_LINK_CAPSULES = {
+    "ur3": (
+        (0, "base", (0, 0, -0.0007), (0, 0, 0.0861), 0.102),
+        (1, "joint 1 housing", (0, -0.0659, 0), (0, 0.0571, 0), 0.048),
+        (1, "joint 2 housing", (0, 0, -0.0459), (0, 0, 0.054), 0.048),
+        (2, "joint 2 housing", (0.2436, 0, 0.054), (0.2436, 0, 0.1751), 0.049),
+        (2, "joint 3 housing", (0, 0, 0.0695), (0, 0, 0.1771), 0.041),
+        (2, "tube 1/3", (0, 0, 0.0745), (0.2436, 0, 0.0745), 0.047),
+        (2, "tube 2/3", (0, 0, 0.1155), (0.2436, 0, 0.1155), 0.049),
+        (2, "tube 3/3", (0, 0, 0.1565), (0.2436, 0, 0.1565), 0.049),
+        (3, "joint 3 housing", (0.2132, 0, 0.0057), (0.2132, 0, 0.0782), 0.04),
+        (3, "joint 4 housing", (0, 0, -0.0184), (0, 0, 0.0698), 0.035),
+        (3, "tube 1/3", (0, 0, -0.0028), (0.2132, 0, -0.0028), 0.034),
+        (3, "tube 2/3", (0, 0, 0.0296), (0.2132, 0, 0.0296), 0.04),
+        (3, "tube 3/3", (0, 0, 0.062), (0.2132, 0, 0.062), 0.04),
+        (4, "joint 4 housing", (0, -0.0464, 0), (0, 0.0304, 0), 0.035),
+        (4, "joint 5 housing", (0, 0, -0.0464), (0, 0, 0.0424), 0.036),
+        (5, "joint 5 housing", (0, 0.0464, 0), (0, -0.0305, 0), 0.036),
+        (5, "joint 6 housing", (0, 0, -0.0481), (0, 0, 0.0407), 0.036),
+        (6, "joint 6 housing", (0, 0, -0.0414), (0, 0, -0.0015), 0.038),
+    ),
+    "ur3e": (
+        (0, "base", (0, 0, 0), (0, 0, 0.095), 0.066),
+        (1, "joint 1 housing", (0, -0.0571, 0), (0, 0.0581, 0), 0.058),
+        (1, "joint 2 housing", (0, 0, -0.047), (0, 0, 0.063), 0.058),
+        (2, "joint 2 housing", (0.2436, 0, 0.0629), (0.2436, 0, 0.1761), 0.051),
+        (2, "joint 3 housing", (0, 0, 0.0653), (0, 0, 0.1766), 0.045),
+        (2, "tube 1/3", (0, 0, 0.0821), (0.2436, 0, 0.0821), 0.051),
+        (2, "tube 2/3", (0, 0, 0.1205), (0.2436, 0, 0.1205), 0.052),
+        (2, "tube 3/3", (0, 0, 0.1589), (0.2436, 0, 0.1589), 0.052),
+        (3, "joint 3 housing", (0.2132, 0, 0.0048), (0.2132, 0, 0.0683), 0.041),
+        (3, "joint 4 housing", (0, 0, -0.0191), (0, 0, 0.0773), 0.038),
+        (3, "tube 1/3", (0, 0, -0.0034), (0.2132, 0, -0.0034), 0.039),
+        (3, "tube 2/3", (0, 0, 0.0289), (0.2132, 0, 0.0289), 0.042),
+        (3, "tube 3/3", (0, 0, 0.0612), (0.2132, 0, 0.0612), 0.042),
+        (4, "joint 4 housing", (0, -0.0537, 0), (0, 0.0324, 0), 0.045),
+        (4, "joint 5 housing", (0, 0, -0.047), (0, 0, 0.0499), 0.045),
+        (5, "joint 5 housing", (0, 0.0354, 0), (0, -0.0319, 0), 0.042),
+        (5, "joint 6 housing", (0, 0, -0.0466), (0, 0, 0.0504), 0.042),
+        (6, "joint 6 housing", (0, 0, -0.0417), (0, 0, 0.0001), 0.04),
+    ),
+    "ur5": (
+        (0, "base", (0, 0, 0), (0, 0, 0.024), 0.112),
+        (1, "joint 1 housing", (0, -0.0652, 0), (0, 0.0685, 0), 0.062),
+        (1, "joint 2 housing", (0, 0, -0.0597), (0, 0, 0.0705), 0.062),
+        (2, "joint 2 housing", (0.425, 0, 0.0706), (0.425, 0, 0.1996), 0.062),
+        (2, "joint 3 housing", (0, 0, 0.0706), (0, 0, 0.1997), 0.062),
+        (2, "tube 1/3", (0, 0, 0.0929), (0.425, 0, 0.0929), 0.061),
+        (2, "tube 2/3", (0, 0, 0.1375), (0.425, 0, 0.1375), 0.062),
+        (2, "tube 3/3", (0, 0, 0.1821), (0.425, 0, 0.1821), 0.062),
+        (3, "joint 3 housing", (0.3922, 0, -0.0125), (0.3922, 0, 0.071), 0.061),
+        (3, "joint 4 housing", (0, 0, -0.0407), (0, 0, 0.064), 0.048),
+        (3, "tube 1/2", (0, 0, -0.0128), (0.3922, 0, -0.0128), 0.054),
+        (3, "tube 2/2", (0, 0, 0.0431), (0.3922, 0, 0.0431), 0.06),
+        (4, "joint 4 housing", (0, -0.0455, 0), (0, 0.0395, 0), 0.041),
+        (4, "joint 5 housing", (0, 0, -0.0572), (0, 0, 0.0475), 0.041),
+        (5, "joint 5 housing", (0, 0.0458, 0), (0, -0.0384, 0), 0.041),
+        (5, "joint 6 housing", (0, 0, -0.0572), (0, 0, 0.0475), 0.041),
+        (6, "joint 6 housing", (0, 0, -0.0345), (0, 0, 0), 0.045),
+    ),
+    "ur5e": (
+        (0, "base", (0, 0, 0), (0, 0, 0.0991), 0.078),
+        (1, "joint 1 housing", (0, -0.0639, 0), (0, 0.0715, 0), 0.072),
+        (1, "joint 2 housing", (0, 0, -0.0601), (0, 0, 0.0744), 0.072),
+        (2, "joint 2 housing", (0.425, 0, 0.0721), (0.425, 0, 0.2057), 0.066),
+        (2, "joint 3 housing", (0, 0, 0.0602), (0, 0, 0.2056), 0.066),
+        (2, "tube 1/3", (0, 0, 0.0851), (0.425, 0, 0.0851), 0.066),
+        (2, "tube 2/3", (0, 0, 0.135), (0.425, 0, 0.135), 0.067),
+        (2, "tube 3/3", (0, 0, 0.1849), (0.425, 0, 0.1849), 0.067),
+        (3, "joint 3 housing", (0.3922, 0, -0.0277), (0.3922, 0, 0.0603), 0.065),
+        (3, "joint 4 housing", (0, 0, -0.0495), (0, 0, 0.0604), 0.05),
+        (3, "tube 1/2", (0, 0, -0.022), (0.3922, 0, -0.022), 0.059),
+        (3, "tube 2/2", (0, 0, 0.033), (0.3922, 0, 0.033), 0.065),
+        (4, "joint 4 housing", (0, -0.0736, 0), (0, 0.0386, 0), 0.054),
+        (4, "joint 5 housing", (0, 0, -0.0563), (0, 0, 0.0536), 0.054),
+        (5, "joint 5 housing", (0, 0.0461, 0), (0, -0.0391, 0), 0.049),
+        (5, "joint 6 housing", (0, 0, -0.0567), (0, 0, 0.0531), 0.049),
+        (6, "joint 6 housing", (0, 0, -0.0458), (0, 0, 0.0001), 0.046),
+    ),
+    "ur10": (
+        (0, "base", (0, 0, 0), (0, 0, 0.038), 0.097),
+        (1, "joint 1 housing", (0, -0.089, 0), (0, 0.0881, 0), 0.079),
+        (1, "joint 2 housing", (0, 0, -0.0754), (0, 0, 0.086), 0.079),
+        (2, "joint 2 housing", (0.612, 0, 0.0859), (0.612, 0, 0.2592), 0.079),
+        (2, "joint 3 housing", (0, 0, 0.1162), (0, 0, 0.2387), 0.064),
+        (2, "tube 1/3", (0, 0, 0.1155), (0.612, 0, 0.1155), 0.078),
+        (2, "tube 2/3", (0, 0, 0.1745), (0.612, 0, 0.1745), 0.079),
+        (2, "tube 3/3", (0, 0, 0.2336), (0.612, 0, 0.2336), 0.078),
+        (3, "joint 3 housing", (0.5723, 0, -0.015), (0.5723, 0, 0.1163), 0.062),
+        (3, "joint 4 housing", (0, 0, -0.0062), (0, 0, 0.11), 0.049),
+        (3, "tube 1/3", (0, 0, 0.0028), (0.5723, 0, 0.0028), 0.062),
+        (3, "tube 2/3", (0, 0, 0.0482), (0.5723, 0, 0.0482), 0.062),
+        (3, "tube 3/3", (0, 0, 0.0936), (0.5723, 0, 0.0936), 0.061),
+        (4, "joint 4 housing", (0, -0.054, 0), (0, 0.0461, 0), 0.048),
+        (4, "joint 5 housing", (0, 0, -0.0568), (0, 0, 0.062), 0.048),
+        (5, "joint 5 housing", (0, 0.0538, 0), (0, -0.0463, 0), 0.048),
+        (5, "joint 6 housing", (0, 0, -0.0573), (0, 0, 0.0616), 0.048),
+        (6, "joint 6 housing", (0, 0, -0.0306), (0, 0, -0.0001), 0.048),
+    ),
+    "ur10e": (
+        (0, "base", (0, 0, 0), (0, 0, 0.0993), 0.097),
+        (1, "joint 1 housing", (0, -0.0817, 0), (0, 0.0939, 0), 0.092),
+        (1, "joint 2 housing", (0, 0, -0.0764), (0, 0, 0.0946), 0.092),
+        (2, "joint 2 housing", (0.6127, 0, 0.0948), (0.6127, 0, 0.2657), 0.083),
+        (2, "joint 3 housing", (0, 0, 0.0981), (0, 0, 0.2414), 0.069),
+        (2, "tube 1/3", (0, 0, 0.1239), (0.6127, 0, 0.1239), 0.083),
+        (2, "tube 2/3", (0, 0, 0.1821), (0.6127, 0, 0.1821), 0.083),
+        (2, "tube 3/3", (0, 0, 0.2403), (0.6127, 0, 0.2403), 0.083),
+        (3, "joint 3 housing", (0.5716, 0, 0.0031), (0.5716, 0, 0.0996), 0.063),
+        (3, "joint 4 housing", (0, 0, -0.016), (0, 0, 0.106), 0.053),
+        (3, "tube 1/3", (0, 0, 0.002), (0.5716, 0, 0.002), 0.061),
+        (3, "tube 2/3", (0, 0, 0.0436), (0.5716, 0, 0.0436), 0.064),
+        (3, "tube 3/3", (0, 0, 0.0852), (0.5716, 0, 0.0852), 0.064),
+        (4, "joint 4 housing", (0, -0.0683, 0), (0, 0.0472, 0), 0.061),
+        (4, "joint 5 housing", (0, 0, -0.0575), (0, 0, 0.0666), 0.061),
+        (5, "joint 5 housing", (0, 0.0534, 0), (0, -0.0465, 0), 0.059),
+        (5, "joint 6 housing", (0, 0, -0.057), (0, 0, 0.0679), 0.059),
+        (6, "joint 6 housing", (0, 0, -0.0489), (0, 0, -0.0001), 0.054),
+    ),
+    "ur16e": (
+        (0, "base", (0, 0, 0), (0, 0, 0.0993), 0.097),
+        (1, "joint 1 housing", (0, -0.0817, 0), (0, 0.0939, 0), 0.092),
+        (1, "joint 2 housing", (0, 0, -0.0764), (0, 0, 0.0946), 0.092),
+        (2, "joint 2 housing", (0.4784, 0, 0.0946), (0.4784, 0, 0.2655), 0.083),
+        (2, "joint 3 housing", (0, 0, 0.0977), (0, 0, 0.2412), 0.07),
+        (2, "tube 1/3", (0, 0, 0.1237), (0.4784, 0, 0.1237), 0.083),
+        (2, "tube 2/3", (0, 0, 0.1819), (0.4784, 0, 0.1819), 0.083),
+        (2, "tube 3/3", (0, 0, 0.2401), (0.4784, 0, 0.2401), 0.083),
+        (3, "joint 3 housing", (0.36, 0, 0.0038), (0.36, 0, 0.1008), 0.063),
+        (3, "joint 4 housing", (0, 0, -0.0153), (0, 0, 0.1067), 0.053),
+        (3, "tube 1/3", (0, 0, 0.0027), (0.36, 0, 0.0027), 0.061),
+        (3, "tube 2/3", (0, 0, 0.0443), (0.36, 0, 0.0443), 0.064),
+        (3, "tube 3/3", (0, 0, 0.0859), (0.36, 0, 0.0859), 0.064),
+        (4, "joint 4 housing", (0, -0.0683, 0), (0, 0.0472, 0), 0.061),
+        (4, "joint 5 housing", (0, 0, -0.0575), (0, 0, 0.0666), 0.061),
+        (5, "joint 5 housing", (0, 0.0534, 0), (0, -0.0465, 0), 0.059),
+        (5, "joint 6 housing", (0, 0, -0.057), (0, 0, 0.0679), 0.059),
+        (6, "joint 6 housing", (0, 0, -0.0489), (0, 0, -0.0001), 0.054),
+    ),
+    "ur20": (
+        (0, "base", (0, 0, 0.0002), (0, 0, 0.1086), 0.125),
+        (1, "joint 1 housing", (0, -0.1279, 0), (0, 0.0969, 0), 0.119),
+        (1, "joint 2 housing", (0, 0, -0.09), (0, 0, 0.134), 0.119),
+        (2, "joint 2 housing", (0.862, 0, 0.1289), (0.862, 0, 0.3517), 0.099),
+        (2, "joint 3 housing", (0, 0, 0.1429), (0, 0, 0.3354), 0.086),
+        (2, "tube 1/3", (0, 0, 0.1661), (0.862, 0, 0.1661), 0.1),
+        (2, "tube 2/3", (0, 0, 0.2405), (0.862, 0, 0.2405), 0.1),
+        (2, "tube 3/3", (0, 0, 0.3148), (0.862, 0, 0.3148), 0.098),
+        (3, "joint 3 housing", (0.7287, 0, -0.0355), (0.7287, 0, 0.1477), 0.083),
+        (3, "joint 4 housing", (0, 0, -0.0074), (0, 0, 0.1234), 0.06),
+        (3, "tube 1/3", (0, 0, -0.0052), (0.7287, 0, -0.0052), 0.081),
+        (3, "tube 2/3", (0, 0, 0.056), (0.7287, 0, 0.056), 0.083),
+        (3, "tube 3/3", (0, 0, 0.1171), (0.7287, 0, 0.1171), 0.083),
+        (4, "joint 4 housing", (0, -0.0775, 0), (0, 0.0517, 0), 0.07),
+        (4, "joint 5 housing", (0, 0, -0.0524), (0, 0, 0.0847), 0.07),
+        (5, "joint 5 housing", (0, 0.0749, 0), (0, -0.0498, 0), 0.07),
+        (5, "joint 6 housing", (0, 0, -0.0538), (0, 0, 0.0844), 0.07),
+        (6, "joint 6 housing", (0, 0, -0.0703), (0, 0, -0.0004), 0.058),
+    ),
+    "ur30": (
+        (0, "base", (0, 0, 0.0002), (0, 0, 0.1086), 0.125),
+        (1, "joint 1 housing", (0, -0.1279, 0), (0, 0.0969, 0), 0.119),
+        (1, "joint 2 housing", (0, 0, -0.09), (0, 0, 0.134), 0.119),
+        (2, "joint 2 housing", (0.637, 0, 0.129), (0.637, 0, 0.3518), 0.099),
+        (2, "joint 3 housing", (0, 0, 0.1429), (0, 0, 0.3354), 0.086),
+        (2, "tube 1/3", (0, 0, 0.1661), (0.637, 0, 0.1661), 0.1),
+        (2, "tube 2/3", (0, 0, 0.2405), (0.637, 0, 0.2405), 0.1),
+        (2, "tube 3/3", (0, 0, 0.3148), (0.637, 0, 0.3148), 0.097),
+        (3, "joint 3 housing", (0.5037, 0, -0.0354), (0.5037, 0, 0.1478), 0.083),
+        (3, "joint 4 housing", (0, 0, -0.0074), (0, 0, 0.126), 0.06),
+        (3, "tube 1/3", (0, 0, -0.005), (0.5037, 0, -0.005), 0.081),
+        (3, "tube 2/3", (0, 0, 0.0561), (0.5037, 0, 0.0561), 0.083),
+        (3, "tube 3/3", (0, 0, 0.1173), (0.5037, 0, 0.1173), 0.083),
+        (4, "joint 4 housing", (0, -0.0775, 0), (0, 0.0517, 0), 0.07),
+        (4, "joint 5 housing", (0, 0, -0.0524), (0, 0, 0.0847), 0.07),
+        (5, "joint 5 housing", (0, 0.0749, 0), (0, -0.0498, 0), 0.07),
+        (5, "joint 6 housing", (0, 0, -0.0538), (0, 0, 0.0844), 0.07),
+        (6, "joint 6 housing", (0, 0, -0.0703), (0, 0, -0.0004), 0.058),
+    ),
+}
+# fmt: on
 
 
 def _ur(
@@ -99,6 +337,7 @@ def _ur(
         qd_max=_deg(*speeds_deg_s),
         payload_kg=payload_kg,
         reach_m=reach_m,
+        link_capsules=_capsules(_LINK_CAPSULES[name]),
     )
 
 

@@ -19,10 +19,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.bodies import ToolBodySizes
 from planner.candidates import (
     CandidateSet,
     camera_target_from_flange,
     candidate_pool,
+    mount_capsules,
     mount_points,
 )
 from planner.kinematics import branch_of, fk, joint_travel_time_s
@@ -85,6 +87,8 @@ class PlanRequest:
         (rotation angle, origin offset) while the target must stay in view.
     Y_guess_rot_err_deg, Y_guess_trans_err_m : the same for ``Y_guess``.
     path_steps : samples per moveJ leg in the path check.
+    tool_bodies : sizes of the camera body (eye-in-hand) or target plate
+        (eye-to-hand) on the flange, checked as capsules like the links.
     """
 
     setup: Setup
@@ -112,6 +116,7 @@ class PlanRequest:
     Y_guess_rot_err_deg: float = 2.0
     Y_guess_trans_err_m: float = 0.02
     path_steps: int = 20
+    tool_bodies: ToolBodySizes = field(default_factory=ToolBodySizes)
 
     def __post_init__(self) -> None:
         self.q_home = np.asarray(self.q_home, dtype=float).reshape(6)
@@ -239,6 +244,8 @@ def _order_safely(
     q_home = request.q_home
     tool, T_base_camera = mount_points(request.setup, request.X_guess, request.Y_guess,
                                        request.target)
+    bodies = mount_capsules(request.setup, request.X_guess, request.Y_guess, request.target,
+                            request.tool_bodies)
     lo, hi = plan_window(request.model, request.envelope, q_home)
     blocked: dict[tuple[int, int], str] = {}
     excluded = np.zeros(len(cands), dtype=bool)
@@ -251,6 +258,7 @@ def _order_safely(
             path_cache[key] = check_path(
                 request.model, qa, qb, q_home, request.envelope, steps=request.path_steps,
                 T_base_camera=T_base_camera, tool_points_flange=tool,
+                tool_capsules_flange=bodies,
             )
         return path_cache[key]
 
@@ -343,6 +351,8 @@ def plan_poses(request: PlanRequest) -> Plan:
     reason = check_configuration(
         request.model, request.q_home, request.q_home, request.envelope,
         T_base_camera=T_base_camera, tool_points_flange=tool,
+        tool_capsules_flange=mount_capsules(request.setup, request.X_guess, request.Y_guess,
+                                            request.target, request.tool_bodies),
     )
     if reason:
         raise PlanningError(f"the home configuration is not safe: {reason}")

@@ -5,14 +5,18 @@ A configuration is safe when its joints are inside the envelope's windows (and
 the model's limits), wrist 3 is within the cable window of home, it keeps its
 distance from the wrist, elbow and shoulder singularities, the flange and the
 tool points (the target corners in eye-to-hand, the camera in eye-in-hand) are
-inside the workspace box, the arm from the elbow outwards and the tool points
-are on the allowed side of every keep-out plane, and (eye-to-hand) no arm
-segment or tool point comes within the keep-out radius of the camera.
+inside the workspace box, every moving body is on the allowed side of every
+keep-out plane, and (eye-to-hand) no body comes within the keep-out radius of
+the camera.
 
-The arm is modelled by the origins of its DH frames (elbow, wrists, flange) and
-the straight segments between them; a segment is on the allowed side of a
-plane or inside the box when both its ends are, so only the sphere test needs
-the segments themselves.
+Bodies are capsules (:mod:`planner.bodies`): the arm's links as
+``model.link_capsules`` (bounding UR's collision meshes), the bodies on the
+flange (camera body, target plate) as the caller passes them, and tool points
+as capsules of zero radius. The keep-out planes apply from the upper arm
+outwards: the base and the shoulder (links 0 and 1) stand on the mounting
+surface at a height no joint changes; the camera sphere applies to every link.
+Clearance from a plane is the lower segment end's height above it minus the
+radius; from the sphere the segment's distance from the camera minus both radii.
 """
 
 from __future__ import annotations
@@ -21,12 +25,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.bodies import Capsules, plane_clearance, sphere_clearance
 from planner.kinematics import fk_frames, singularity_measures
 from planner.models import URModel
 from solver.transforms import Array
 
-_FRAME_NAMES = ("base", "shoulder", "elbow", "wrist 1", "wrist 2", "wrist 3", "flange")
-_PLANE_FRAMES = (2, 3, 4, 5, 6)
+_PLANE_MIN_FRAME = 2
 
 
 @dataclass
@@ -40,8 +44,8 @@ class Envelope:
     keepout_planes : ``(n, c)`` or ``(n, c, name)``: unit normal ``n`` (base
         frame) and offset ``c`` [m]; the allowed side is ``n · p >= c`` (e.g. a
         table: ``([0, 0, 1], 0.05, "table")``).
-    camera_keepout_radius_m : no arm segment or tool point within this distance
-        of the (fixed, eye-to-hand) camera origin [m].
+    camera_keepout_radius_m : no body (link, tool body or point) within this
+        distance of the (fixed, eye-to-hand) camera origin [m].
     joint_min_rad, joint_max_rad : (6,) joint windows [rad], used together with
         the model's limits.
     wrist3_home_window_rad : ``|q6 - q6_home|`` limit (cable wrap) [rad].
@@ -128,12 +132,6 @@ def _plane_reason(name: str, p: Array, envelope: Envelope) -> str | None:
     return None
 
 
-def _segment_distance(p: Array, a: Array, b: Array) -> float:
-    ab = b - a
-    t = float(np.clip(np.dot(p - a, ab) / max(float(np.dot(ab, ab)), 1e-12), 0.0, 1.0))
-    return float(np.linalg.norm(a + t * ab - p))
-
-
 def _sphere_reason(
     name: str, distance_m: float, envelope: Envelope
 ) -> str | None:
@@ -193,6 +191,56 @@ def singularity_reason(model: URModel, q: Array, envelope: Envelope) -> str | No
     return None
 
 
+def arm_capsules(model: URModel, frames: Array) -> Capsules:
+    """The link capsules of ``model`` in the base frame for DH frames
+    ``(..., 7, 4, 4)``: ends ``(..., N, 3)``."""
+    caps = model.link_capsules
+    idx = np.array([c.frame for c in caps], dtype=int)
+    a = np.array([c.a_m for c in caps], dtype=float)
+    b = np.array([c.b_m for c in caps], dtype=float)
+    F = np.asarray(frames, dtype=float)[..., idx, :, :]
+    R, t = F[..., :3, :3], F[..., :3, 3]
+    return Capsules(
+        np.einsum("...nij,nj->...ni", R, a) + t, np.einsum("...nij,nj->...ni", R, b) + t,
+        np.array([c.radius_m for c in caps], dtype=float), tuple(c.name for c in caps),
+    )
+
+
+def _plane_mask(model: URModel) -> Array:
+    return np.array([c.frame >= _PLANE_MIN_FRAME for c in model.link_capsules], dtype=bool)
+
+
+def _tool_bodies(
+    frames: Array,
+    target_points_base: Array | None,
+    tool_points_flange: Array | None,
+    tool_capsules_flange: Capsules | None,
+) -> tuple[Array, Capsules]:
+    """Tool points ``(..., P, 3)`` (base) and the flange bodies (capsules, base)
+    of DH frames ``(..., 7, 4, 4)``."""
+    F6 = frames[..., 6, :, :]
+    lead = frames.shape[:-3]
+    pts = [np.zeros(lead + (0, 3))]
+    if target_points_base is not None:
+        p = np.asarray(target_points_base, dtype=float).reshape(-1, 3)
+        pts.append(np.broadcast_to(p, lead + p.shape))
+    if tool_points_flange is not None:
+        p = np.asarray(tool_points_flange, dtype=float).reshape(-1, 3)
+        pts.append(np.einsum("...ij,pj->...pi", F6[..., :3, :3], p) + F6[..., None, :3, 3])
+    points = np.concatenate(pts, axis=-2)
+    names = tuple(f"tool point {i}" for i in range(points.shape[-2]))
+    parts = [Capsules.points(points, names)]
+    if tool_capsules_flange is not None and len(tool_capsules_flange):
+        parts.append(tool_capsules_flange.transformed(F6))
+    bodies = Capsules.concat(parts) if any(len(c) for c in parts) else parts[0]
+    return points, bodies
+
+
+def _worst(clearance: Array, names: tuple[str, ...]) -> tuple[float, str]:
+    k = int(np.argmin(clearance))
+    return float(clearance[k]), names[k]
+
+
 def check_configuration(
     model: URModel,
     q: Array,
@@ -201,12 +249,18 @@ def check_configuration(
     T_base_camera: Array | None = None,
     target_points_base: Array | None = None,
     tool_points_flange: Array | None = None,
+    tool_capsules_flange: Capsules | None = None,
 ) -> str | None:
     """Return None when configuration ``q`` is safe, else the first reason it is not.
 
+    Checked in order: joint windows, singularities, the flange and tool points
+    in the workspace box, every body against each keep-out plane (the deepest
+    body is named), every body against the camera keep-out sphere (the nearest
+    is named).
+
     Parameters
     ----------
-    model : the arm.
+    model : the arm (its ``link_capsules`` are the links' bodies).
     q : (6,) joint angles [rad].
     q_home : (6,) home joint angles [rad] (for the wrist-3 cable window).
     envelope : the limits.
@@ -215,6 +269,9 @@ def check_configuration(
         target corners of this pose) checked like the flange.
     tool_points_flange : (P, 3) points fixed to the flange [m] (target corners
         eye-to-hand, camera origin eye-in-hand), moved with the flange.
+    tool_capsules_flange : bodies fixed to the flange (camera body, target
+        plate) as capsules in the flange frame [m], checked against the planes
+        and the sphere.
     """
     q = np.asarray(q, dtype=float).reshape(6)
     q_home = np.asarray(q_home, dtype=float).reshape(6)
@@ -222,36 +279,28 @@ def check_configuration(
     if reason:
         return reason
     frames = fk_frames(model, q)
-    origins = frames[:, :3, 3]
-    tool: list[Array] = []
-    if target_points_base is not None:
-        tool.extend(np.asarray(target_points_base, dtype=float).reshape(-1, 3))
-    if tool_points_flange is not None:
-        pts = np.asarray(tool_points_flange, dtype=float).reshape(-1, 3)
-        tool.extend(pts @ frames[6, :3, :3].T + frames[6, :3, 3])
-    bodies = [("flange", origins[6])] + [(f"tool point {i}", p) for i, p in enumerate(tool)]
-    for name, p in bodies:
+    points, tool = _tool_bodies(frames, target_points_base, tool_points_flange,
+                                tool_capsules_flange)
+    for name, p in [("flange", frames[6, :3, 3])] + list(zip(tool.names, points, strict=False)):
         reason = _box_reason(name, p, envelope)
         if reason:
             return reason
-    arm = [(_FRAME_NAMES[i], origins[i]) for i in _PLANE_FRAMES[:-1]]
-    for name, p in arm + bodies:
-        reason = _plane_reason(name, p, envelope)
-        if reason:
-            return reason
+    arm = arm_capsules(model, frames)
+    mask = _plane_mask(model)
+    moving = Capsules(arm.a[mask], arm.b[mask], arm.radius_m[mask],
+                      tuple(n for n, m in zip(arm.names, mask, strict=True) if m))
+    bodies = Capsules.concat([moving, tool])
+    for n, c, label in envelope.keepout_planes:
+        gap, name = _worst(plane_clearance(bodies, n, c), bodies.names)
+        if gap < 0:
+            return f"{name} {-gap:.3f} m below keep-out plane '{label}'"
     if T_base_camera is not None and envelope.camera_keepout_radius_m > 0:
         cam = np.asarray(T_base_camera, dtype=float)[:3, 3]
-        for i in range(1, 7):
-            name = f"arm between {_FRAME_NAMES[i - 1]} and {_FRAME_NAMES[i]}"
-            reason = _sphere_reason(
-                name, _segment_distance(cam, origins[i - 1], origins[i]), envelope
-            )
-            if reason:
-                return reason
-        for name, p in bodies[1:]:
-            reason = _sphere_reason(name, float(np.linalg.norm(p - cam)), envelope)
-            if reason:
-                return reason
+        everything = Capsules.concat([arm, tool])
+        gap, name = _worst(sphere_clearance(everything, cam, 0.0), everything.names)
+        reason = _sphere_reason(name, gap, envelope)
+        if reason:
+            return reason
     return None
 
 
@@ -287,14 +336,6 @@ def singularity_batch(model: URModel, q: Array) -> tuple[Array, Array, Array]:
     return np.abs(np.sin(q[:, 4])), np.abs(reach), np.abs(np.sin(q[:, 2]))
 
 
-def _segment_distances(p: Array, a: Array, b: Array) -> Array:
-    """Distances ``(...,)`` of point ``p`` (3,) from segments ``a``-``b`` ``(..., 3)``."""
-    ab = b - a
-    t = np.clip(np.sum((p - a) * ab, axis=-1) / np.maximum(np.sum(ab * ab, axis=-1), 1e-12),
-                0.0, 1.0)
-    return np.linalg.norm(a + t[..., None] * ab - p, axis=-1)
-
-
 def check_configurations(
     model: URModel,
     q: Array,
@@ -302,6 +343,7 @@ def check_configurations(
     envelope: Envelope,
     T_base_camera: Array | None = None,
     tool_points_flange: Array | None = None,
+    tool_capsules_flange: Capsules | None = None,
 ) -> list[str | None]:
     """:func:`check_configuration` of many configurations ``(K, 6)`` at once.
 
@@ -318,23 +360,27 @@ def check_configurations(
     ok &= (wrist >= envelope.singularity_wrist_min) & (elbow >= envelope.singularity_elbow_min)
     ok &= shoulder >= envelope.singularity_shoulder_min_m
     frames = dh_frames_batch(model, Q)
-    origins = frames[:, :, :3, 3]
-    bodies = origins[:, 6:7]
-    if tool_points_flange is not None:
-        pts = np.asarray(tool_points_flange, dtype=float).reshape(-1, 3)
-        tool = np.einsum("kij,pj->kpi", frames[:, 6, :3, :3], pts) + origins[:, 6:7]
-        bodies = np.concatenate([bodies, tool], axis=1)
-    ok &= points_allowed(bodies, envelope, None, in_box=True)
-    ok &= points_allowed(origins[:, list(_PLANE_FRAMES[:-1])], envelope, None, in_box=False)
+    points, tool = _tool_bodies(frames, None, tool_points_flange, tool_capsules_flange)
+    box_points = np.concatenate([frames[:, 6:7, :3, 3], points], axis=1)
+    ok &= np.all(
+        (box_points >= envelope.box_min_m) & (box_points <= envelope.box_max_m), axis=(1, 2)
+    )
+    arm = arm_capsules(model, frames)
+    mask = _plane_mask(model)
+    moving = Capsules(arm.a[:, mask], arm.b[:, mask], arm.radius_m[mask],
+                      tuple(n for n, m in zip(arm.names, mask, strict=True) if m))
+    bodies = Capsules.concat([moving, tool])
+    for n, c, _ in envelope.keepout_planes:
+        ok &= np.all(plane_clearance(bodies, n, c) >= 0, axis=1)
     if T_base_camera is not None and envelope.camera_keepout_radius_m > 0:
         cam = np.asarray(T_base_camera, dtype=float)[:3, 3]
-        gaps = _segment_distances(cam, origins[:, :-1], origins[:, 1:])
-        ok &= np.all(gaps >= envelope.camera_keepout_radius_m, axis=1)
-        ok &= points_allowed(bodies[:, 1:], envelope, cam, in_box=False)
+        everything = Capsules.concat([arm, tool])
+        gaps = sphere_clearance(everything, cam, envelope.camera_keepout_radius_m)
+        ok &= np.all(gaps >= 0, axis=1)
     return [
         None if good else check_configuration(
             model, qk, q_home, envelope, T_base_camera=T_base_camera,
-            tool_points_flange=tool_points_flange,
+            tool_points_flange=tool_points_flange, tool_capsules_flange=tool_capsules_flange,
         )
         for good, qk in zip(ok, Q, strict=True)
     ]
@@ -349,6 +395,7 @@ def check_path(
     steps: int = 20,
     T_base_camera: Array | None = None,
     tool_points_flange: Array | None = None,
+    tool_capsules_flange: Capsules | None = None,
 ) -> str | None:
     """Check the joint-space straight line (moveJ) from ``q_from`` to ``q_to``.
 
@@ -365,7 +412,7 @@ def check_path(
     path = q_from + (q_to - q_from) * frac[:, None]
     reasons = check_configurations(
         model, path, q_home, envelope, T_base_camera=T_base_camera,
-        tool_points_flange=tool_points_flange,
+        tool_points_flange=tool_points_flange, tool_capsules_flange=tool_capsules_flange,
     )
     for k, reason in enumerate(reasons):
         if reason:

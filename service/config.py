@@ -77,6 +77,10 @@ class CameraConfig(_Strict):
     intrinsics_file: str | None = None
     exposure: float | None = None
     flush_frames: int = Field(2, ge=0)
+    # the camera body as a capsule for the link-clearance check (eye-in-hand): radius, and
+    # length from the optical centre backwards along the optical axis
+    body_radius_m: float = Field(0.045, gt=0, le=0.5)
+    body_length_m: float = Field(0.1, ge=0, le=1.0)
 
     @field_validator("K")
     @classmethod
@@ -113,6 +117,9 @@ class TargetConfig(_Strict):
     family: str = ""
     id: int = 0
     size_m: float = 0.0
+    # the plate the pattern is printed on, checked as capsules (eye-to-hand)
+    plate_thickness_m: float = Field(0.005, ge=0, le=0.2)
+    plate_margin_m: float = Field(0.01, ge=0, le=0.5)
 
     def spec(self) -> TargetSpec:
         return TargetSpec(

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.bodies import ToolBodySizes
 from planner.models import get_model
 from planner.plan import PlanRequest
 from planner.safety import Envelope
@@ -115,4 +116,15 @@ def plan_request(
         X_guess_trans_err_m=g.camera_m,
         Y_guess_rot_err_deg=g.target_deg,
         Y_guess_trans_err_m=g.target_m,
+        tool_bodies=tool_body_sizes(config),
+    )
+
+
+def tool_body_sizes(config: CellConfig) -> ToolBodySizes:
+    """Sizes of the camera body and the target plate for the clearance checks."""
+    return ToolBodySizes(
+        camera_radius_m=config.camera.body_radius_m,
+        camera_length_m=config.camera.body_length_m,
+        plate_thickness_m=config.target.plate_thickness_m,
+        plate_margin_m=config.target.plate_margin_m,
     )

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
+from planner.bodies import ToolBodySizes, camera_capsule, plate_capsules
 from planner.kinematics import fk, fk_frames, ik_nearest, singularity_measures
 from planner.models import get_model
 from planner.safety import (
@@ -94,17 +95,74 @@ def test_shoulder_singularity_reports_the_wrist_centre_distance():
     assert reason == f"shoulder singular: wrist centre {measured:.3f} m from the base axis < 0.1 m"
 
 
-def test_flange_below_a_named_keepout_plane_gives_the_depth():
+def _wrist3_radius() -> float:
+    return next(c.radius_m for c in UR5E.link_capsules if c.frame == 6)
+
+
+def test_link_below_a_named_keepout_plane_gives_the_depth_of_its_surface():
     q = _flange_at([0.0, 0.5, 0.03])
+    depth = 0.08 - (0.03 - _wrist3_radius())
     assert check_configuration(UR5E, q, HOME, _envelope(**BIG_BOX)) == (
-        "flange 0.050 m below keep-out plane 'table'"
+        f"wrist 3 joint 6 housing {depth:.3f} m below keep-out plane 'table'"
     )
 
 
 def test_unnamed_keepout_plane_is_numbered():
     q = _flange_at([0.0, 0.5, 0.03])
     env = _envelope(keepout_planes=[(np.array([0.0, 0.0, 2.0]), 0.08)], **BIG_BOX)
-    assert check_configuration(UR5E, q, HOME, env) == "flange 0.050 m below keep-out plane '#0'"
+    assert check_configuration(UR5E, q, HOME, env).endswith(" m below keep-out plane '#0'")
+
+
+def test_link_whose_axis_clears_the_table_but_whose_surface_does_not_is_refused():
+    q = _flange_at([0.0, 0.5, 0.11])
+    frames = fk_frames(UR5E, q)
+    assert np.all(frames[2:, 2, 3] >= 0.08 + 0.02)  # every DH origin, elbow to flange
+    depth = 0.08 - (0.11 - _wrist3_radius())
+    assert check_configuration(UR5E, q, HOME, _envelope(**BIG_BOX)) == (
+        f"wrist 3 joint 6 housing {depth:.3f} m below keep-out plane 'table'"
+    )
+
+
+def test_link_surfaces_are_the_mesh_bounds_of_ur5e():
+    # the UR5e's joint housings are 120 mm across in UR's collision meshes (60 mm radius);
+    # the bounding capsules are a few mm larger, never smaller
+    housing = [c.radius_m for c in UR5E.link_capsules
+               if c.name in ("upper arm joint 2 housing", "upper arm joint 3 housing",
+                             "forearm joint 3 housing")]
+    assert len(housing) == 3
+    assert all(0.06 <= r <= 0.075 for r in housing)
+    wrists = [c.radius_m for c in UR5E.link_capsules if c.frame in (4, 5, 6)]
+    assert all(0.04 <= r <= 0.06 for r in wrists)
+
+
+def test_camera_body_on_the_flange_below_the_table_is_refused_though_its_centre_is_above():
+    q = _flange_at([0.0, 0.5, 0.3])
+    # eye-in-hand: optical centre 0.2 m beyond the flange (down), the body reaching back to it
+    T_flange_camera = make_transform(np.eye(3), [0.0, 0.0, 0.2])
+    sizes = ToolBodySizes(camera_radius_m=0.04, camera_length_m=0.05)
+    body = camera_capsule(T_flange_camera, sizes)
+    env = _envelope(keepout_planes=[(np.array([0.0, 0.0, 1.0]), 0.07, "table")], **BIG_BOX)
+    centre = np.array([[0.0, 0.0, 0.2]])
+    assert check_configuration(UR5E, q, HOME, env, tool_points_flange=centre) is None
+    assert check_configuration(UR5E, q, HOME, env, tool_points_flange=centre,
+                               tool_capsules_flange=body) == (
+        "camera body 0.010 m below keep-out plane 'table'"
+    )
+
+
+def test_flange_body_inside_the_camera_keepout_sphere_is_refused():
+    q = _flange_at([0.0, 0.5, 0.3])
+    flange = fk_frames(UR5E, q)[6]
+    plate = plate_capsules(np.array([[0.3, -0.1, 0.0], [0.6, -0.1, 0.0], [0.6, 0.1, 0.0],
+                                     [0.3, 0.1, 0.0]]), ToolBodySizes())
+    far_end = flange[:3, :3] @ np.array([0.61, 0.0, 0.0]) + flange[:3, 3]
+    camera = make_transform(np.eye(3), far_end + np.array([0.0, 0.0, 0.1]))
+    env = _envelope(camera_keepout_radius_m=0.12, **BIG_BOX)
+    assert check_configuration(UR5E, q, HOME, env, T_base_camera=camera) is None
+    reason = check_configuration(UR5E, q, HOME, env, T_base_camera=camera,
+                                 tool_capsules_flange=plate)
+    assert reason.startswith("target plate strip ")
+    assert reason.endswith("inside its keep-out radius 0.120 m")
 
 
 def test_flange_outside_the_workspace_box_names_axis_and_limits():
@@ -138,10 +196,11 @@ def test_arm_inside_the_camera_keepout_sphere_is_refused():
     )
     env = _envelope(camera_keepout_radius_m=0.12, **BIG_BOX)
     reason = check_configuration(UR5E, HOME, HOME, env, T_base_camera=camera)
-    assert reason == (
-        "arm between elbow and wrist 1 0.100 m from the camera, inside its keep-out radius "
-        "0.120 m"
-    )
+    # the forearm's surface, not its axis 0.1 m away, is what comes near the camera
+    assert reason.startswith("forearm ")
+    assert reason.endswith(" m from the camera, inside its keep-out radius 0.120 m")
+    gap = float(reason.split(" m from the camera")[0].split()[-1])
+    assert gap < 0.1 - 0.05
 
 
 def test_batched_checks_agree_with_the_single_check():
@@ -149,10 +208,12 @@ def test_batched_checks_agree_with_the_single_check():
     env = _envelope()
     Q = HOME + rng.normal(scale=0.6, size=(300, 6))
     tool = np.array([[0.1, 0.05, 0.02], [-0.1, -0.05, 0.02]])
+    body = camera_capsule(make_transform(np.eye(3), [0.0, 0.05, 0.04]), ToolBodySizes())
     batch = check_configurations(UR5E, Q, HOME, env, T_base_camera=T_BASE_CAMERA,
-                                 tool_points_flange=tool)
+                                 tool_points_flange=tool, tool_capsules_flange=body)
     single = [check_configuration(UR5E, q, HOME, env, T_base_camera=T_BASE_CAMERA,
-                                  tool_points_flange=tool) for q in Q]
+                                  tool_points_flange=tool, tool_capsules_flange=body)
+              for q in Q]
     assert batch == single
     assert any(r is None for r in single) and any(r is not None for r in single)
 
