@@ -16,7 +16,7 @@ Each set gets
 
 - the planner's predicted 1-sigma (RMS over the axes, camera X and target Y), and
 - the actual error of a full solve: every station is observed with the TRUE
-  mounts — rendered (``solver.render``, the config's blur and noise) and
+  mounts — rendered (``solver.render``, the config's image formation) and
   detected (``solver.detection``), or as synthetic corners with the request's
   pixel noise — the robot's reported pose perturbed by the request's
   robot noise, and the problem solved with ``solver.calibrate``; the error
@@ -95,7 +95,7 @@ from solver.calibrate import SolveOptions, calibrate  # noqa: E402
 from solver.detection import detect_target  # noqa: E402
 from solver.problem import CalibrationError, Detection, HandEyeProblem, Sample  # noqa: E402
 from solver.projection import project_points  # noqa: E402
-from solver.render import RenderOptions, render_target  # noqa: E402
+from solver.render import ImageFormation, RenderOptions, render_target  # noqa: E402
 from solver.targets import target_points  # noqa: E402
 from solver.transforms import se3_exp, transform_error  # noqa: E402
 
@@ -112,6 +112,7 @@ class Cell:
     Y_true: np.ndarray
     render: RenderOptions
     options: SolveOptions
+    formation: ImageFormation | None = None
 
 
 def load_cell(path: str) -> Cell:
@@ -124,8 +125,9 @@ def load_cell(path: str) -> Cell:
         request=plan_request(cfg, X_guess, Y_guess),
         X_true=np.asarray(X_true, dtype=float),
         Y_true=np.asarray(Y_true, dtype=float),
-        render=RenderOptions(blur_sigma_px=r.blur_sigma_px, noise_std=r.noise_std),
+        render=RenderOptions(),
         options=solve_options(cfg),
+        formation=r.image_formation(),
     )
 
 
@@ -160,7 +162,8 @@ class Shooter:
     def _detection(self, C: np.ndarray, rng: np.random.Generator) -> Detection | None:
         r = self.cell.request
         if self.mode == "rendered":
-            image = render_target(r.target, r.intrinsics, C, self.cell.render, rng)
+            image = render_target(r.target, r.intrinsics, C, self.cell.render, rng,
+                                  formation=self.cell.formation)
             return detect_target(image, r.target)
         uv = project_points(self.points, C, r.intrinsics)
         uv = uv + rng.normal(0.0, r.pixel_noise_px, uv.shape)

@@ -84,9 +84,15 @@ sim:
   time_scale: 5.0            # the simulated arm moves this many times faster than real
   seed: 7
   reported_error: realistic  # none | realistic (absolute-accuracy bias + repeatability noise)
-  render:
-    blur_sigma_px: 0.7
-    noise_std: 2.0
+  render:                    # a physical camera (solver.render.ImageFormation); ideal: true for exact
+    f_number: 4.0            # images. Thin-lens defocus around the focus distance, lens blur, photon
+    focus_distance_m: 0.65   # and read noise [electrons], gamma, vignetting, residual motion blur
+    lens_blur_sigma_px: 0.6
+    white_e: 2500.0
+    read_noise_e: 9.0
+    vignetting: 0.3
+    motion_blur_px: 0.0
+    texture: 0.08            # albedo variation of the print as imaged (sets the corner noise, 0.05-0.1 px)
   truth:
     T_flange_camera: [[0.000913562, -0.999390827, 0.034887538, 0.035], [0.999657325, 0.0, -0.026176948, -0.055], [0.026161002, 0.034899497, 0.999048361, 0.045], [0.0, 0.0, 0.0, 1.0]]
     T_base_target: [[0.992546152, -0.121869343, 0.0, -0.235], [-0.121869343, -0.992546152, 0.0, 0.58], [0.0, 0.0, -1.0, 0.002], [0.0, 0.0, 0.0, 1.0]]

@@ -85,9 +85,15 @@ sim:
   time_scale: 5.0            # the simulated arm moves this many times faster than real
   seed: 7
   reported_error: realistic  # none | realistic (absolute-accuracy bias + repeatability noise)
-  render:
-    blur_sigma_px: 0.7
-    noise_std: 2.0
+  render:                    # a physical camera (solver.render.ImageFormation); ideal: true for exact
+    f_number: 4.0            # images. Thin-lens defocus around the focus distance, lens blur, photon
+    focus_distance_m: 0.65   # and read noise [electrons], gamma, vignetting, residual motion blur
+    lens_blur_sigma_px: 0.6
+    white_e: 2500.0
+    read_noise_e: 9.0
+    vignetting: 0.3
+    motion_blur_px: 0.0
+    texture: 0.08            # albedo variation of the print as imaged (sets the corner noise, 0.05-0.1 px)
   truth:
     T_base_camera: [[-0.999048361, 0.026161002, -0.034899497, -0.1], [0.038903097, 0.17268899, -0.984207835, 1.15], [-0.019721104, -0.984628922, -0.173542396, 0.55], [0.0, 0.0, 0.0, 1.0]]
     T_flange_target: [[0.998410519, -0.052335956, 0.020913719, -0.097692947], [-0.052324478, -0.998629535, -0.001096042, 0.062411842], [0.02094242, 0.0, -0.999780683, 0.009801046], [0.0, 0.0, 0.0, 1.0]]

@@ -196,8 +196,44 @@ class ApiConfig(_Strict):
 
 
 class RenderConfig(_Strict):
-    blur_sigma_px: float = Field(0.7, ge=0)
-    noise_std: float = Field(2.0, ge=0)
+    """The simulated camera's image formation (:class:`solver.render.ImageFormation`).
+
+    ``ideal: true`` renders the bare pattern (exact corners, for tests). The
+    defaults give 0.05-0.3 px corner noise (``benchmarks/sim_camera_noise.py``).
+    ``blur_sigma_px`` and ``noise_std`` add blur (in quadrature with the lens
+    blur) and read noise (grey levels at the linear scale) on top.
+    """
+
+    ideal: bool = False
+    pixel_pitch_m: float = Field(4.8e-6, gt=0, le=1e-4)
+    f_number: float = Field(4.0, ge=0.7, le=64)
+    focus_distance_m: float = Field(0.65, gt=0.05, le=100)
+    lens_blur_sigma_px: float = Field(0.6, ge=0, le=20)
+    white_e: float = Field(2500.0, gt=0)
+    full_scale_e: float = Field(4000.0, gt=0)
+    read_noise_e: float = Field(9.0, ge=0)
+    gamma: float = Field(2.2, ge=0.5, le=4)
+    vignetting: float = Field(0.3, ge=0, lt=1)
+    motion_blur_px: float = Field(0.0, ge=0, le=50)
+    texture: float = Field(0.08, ge=0, le=0.5)
+    texture_scale_px: float = Field(2.5, ge=0, le=50)
+    blur_sigma_px: float = Field(0.0, ge=0)
+    noise_std: float = Field(0.0, ge=0)
+
+    def image_formation(self):
+        """The :class:`solver.render.ImageFormation` of this section."""
+        from solver.render import ImageFormation
+
+        return ImageFormation(
+            ideal=self.ideal, pixel_pitch_m=self.pixel_pitch_m, f_number=self.f_number,
+            focus_distance_m=self.focus_distance_m,
+            lens_blur_sigma_px=float(np.hypot(self.lens_blur_sigma_px, self.blur_sigma_px)),
+            white_e=self.white_e, full_scale_e=self.full_scale_e,
+            read_noise_e=float(np.hypot(self.read_noise_e,
+                                        self.noise_std * self.full_scale_e / 255.0)),
+            gamma=self.gamma, vignetting=self.vignetting, motion_blur_px=self.motion_blur_px,
+            texture=self.texture, texture_scale_px=self.texture_scale_px,
+        )
 
 
 class SimFaultsConfig(_Strict):

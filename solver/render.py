@@ -7,6 +7,13 @@ x ``supersample`` grid per pixel and box-averaged (anti-aliasing); then blur,
 illumination (gain, offset, vignetting), occlusions and sensor noise are
 applied and the result is clipped to uint8.
 
+With an :class:`ImageFormation` the effects are instead those of a physical
+camera (:func:`form_image`): per-pixel thin-lens defocus from the depth of the
+target plane, lens blur, motion blur along the image motion during the
+exposure, vignetting, photon (Poisson) and read noise in electrons, gamma
+encoding and 8-bit quantisation; ``ImageFormation(ideal=True)`` gives the
+sampled pattern with none of them.
+
 Pixel coordinates follow OpenCV: the centre of pixel ``(c, r)`` is at
 ``(x, y) = (c, r)``, the same convention as :func:`solver.projection.project_points`,
 so the projection of a target point is where its image appears.
@@ -55,6 +62,197 @@ class RenderOptions:
     occlusion: list[tuple[int, int, int, int]] | None = None
     background: int = 100
     supersample: int = 3
+
+
+@dataclass(frozen=True)
+class ImageFormation:
+    """A physical camera: optics, sensor and encoding (see :func:`form_image`).
+
+    Attributes
+    ----------
+    ideal : no effects at all: the box-filtered pattern itself (exact corners).
+    pixel_pitch_m : sensor pixel size [m]; with ``K``'s focal length [px] it
+        gives the lens's focal length [m].
+    f_number : aperture ``f / D``.
+    focus_distance_m : distance the lens is focused at [m].
+    lens_blur_sigma_px : blur of the lens in focus (diffraction, aberrations),
+        Gaussian sigma [px].
+    white_e : electrons a white square collects at the image centre.
+    full_scale_e : electrons at the top of the 8-bit range (full well / gain).
+    read_noise_e : read noise, 1 sigma [electrons].
+    black_reflectance, white_reflectance : of the printed black and white.
+    gamma : the encoding is ``255 * (signal / full_scale) ** (1 / gamma)``.
+    vignetting : fraction of light lost at the image corners (quadratic in the
+        distance from the principal point).
+    motion_blur_px : residual image motion during the exposure of a not fully
+        settled arm [px]: a smear of this length in a random direction, added
+        to the motion the caller passes to :func:`render_target`.
+    texture, texture_scale_px : relative albedo variation of the printed
+        surface as imaged (paper grain, toner density, dust; standard
+        deviation) and its correlation length [px], drawn afresh for each
+        image (the real texture is fixed to the target; this approximates its
+        differently sampled appearance per view).
+
+    The defaults, a 1/2" 1.3 MP sensor (4.8 um pixels, 10 ke- full well at
+    gain 2.5, 9 e- read noise) behind a 6.7 mm f/4 lens focused at 0.65 m,
+    give 0.05-0.1 px corner error on the simulated cells
+    (``benchmarks/sim_camera_noise.py``). Defocus, photon and read noise alone
+    give only 0.005-0.03 px with the symmetry refinement of
+    :mod:`solver.detection` (its windows span tens of pixels); the texture
+    term is what brings the images to the 0.05-0.4 px of real sets.
+    """
+
+    ideal: bool = False
+    pixel_pitch_m: float = 4.8e-6
+    f_number: float = 4.0
+    focus_distance_m: float = 0.65
+    lens_blur_sigma_px: float = 0.6
+    white_e: float = 2500.0
+    full_scale_e: float = 4000.0
+    read_noise_e: float = 9.0
+    black_reflectance: float = 0.05
+    white_reflectance: float = 0.85
+    gamma: float = 2.2
+    vignetting: float = 0.3
+    motion_blur_px: float = 0.0
+    texture: float = 0.08
+    texture_scale_px: float = 2.5
+
+
+def _texture(shape: tuple[int, int], formation: ImageFormation, rng: np.random.Generator):
+    """Relative albedo variation (H, W) float32: unit white noise blurred to a
+    correlation length of ``texture_scale_px`` and scaled to standard deviation
+    ``texture``."""
+    g = rng.standard_normal(shape, dtype=np.float32)
+    if formation.texture_scale_px > 0:
+        g = cv2.GaussianBlur(g, (0, 0), float(formation.texture_scale_px))
+    return g * np.float32(formation.texture / max(float(g.std()), 1e-12))
+
+
+def defocus_sigma_px(distance_m, focal_px: float, formation: ImageFormation):
+    """Gaussian sigma [px] of the defocus of points at ``distance_m`` (array).
+
+    Thin lens of focal length ``f = focal_px * pitch`` and aperture
+    ``A = f / N`` focused at ``s``: the circle of confusion of a point at
+    distance ``z`` has diameter ``c = A f |z - s| / (z (s - f))`` on the
+    sensor; a uniform disc of diameter ``c`` has the second moment of a
+    Gaussian of sigma ``c / 4``. Combined in quadrature with the lens blur.
+    """
+    f = float(focal_px) * formation.pixel_pitch_m
+    A = f / formation.f_number
+    s_m = formation.focus_distance_m
+    z = np.maximum(np.asarray(distance_m, dtype=float), 1.5 * f)
+    coc_px = A * f * np.abs(z - s_m) / (z * max(s_m - f, 1e-9)) / formation.pixel_pitch_m
+    return np.hypot(formation.lens_blur_sigma_px, coc_px / 4.0)
+
+
+def _depth_map(intrinsics: Intrinsics, T_camera_target: Array) -> np.ndarray:
+    """Distance along the optical axis [m] (H, W) float32 from the camera to the
+    target plane through each pixel (inf where the ray misses it)."""
+    W, H = int(intrinsics.width), int(intrinsics.height)
+    step = 16
+    xs, ys = np.arange(0, W + step, step, dtype=float), np.arange(0, H + step, step, dtype=float)
+    gx, gy = np.meshgrid(xs, ys)
+    norm = _undistort_normalised(np.stack([gx.ravel(), gy.ravel()], axis=1), intrinsics)
+    n = T_camera_target[:3, 2]
+    d = float(n @ T_camera_target[:3, 3])
+    den = norm @ n[:2] + n[2]
+    with np.errstate(divide="ignore"):
+        z = np.where(d / np.where(den == 0, 1e-12, den) > 0, d / np.where(den == 0, 1e-12, den),
+                     np.inf)
+    z = np.minimum(z, 1e3).reshape(gy.shape).astype(np.float32)
+    full = cv2.resize(z, (len(xs) * step, len(ys) * step), interpolation=cv2.INTER_LINEAR)
+    off = step // 2
+    return np.ascontiguousarray(full[off:off + H, off:off + W])
+
+
+def _motion_kernel(motion_px: Array) -> np.ndarray:
+    """Normalised kernel of a straight smear ``motion_px`` (dx, dy) [px],
+    centred, so the image is the average over the smear's path."""
+    v = np.asarray(motion_px, dtype=float).reshape(2)
+    length = float(np.linalg.norm(v))
+    half = int(np.ceil(length / 2)) + 1
+    k = np.zeros((2 * half + 1, 2 * half + 1), np.float32)
+    n = max(2, int(np.ceil(length * 8)) + 1)
+    for t in np.linspace(-0.5, 0.5, n):
+        x, y = half + t * v[0], half + t * v[1]
+        x0, y0 = int(np.floor(x)), int(np.floor(y))
+        fx, fy = x - x0, y - y0
+        k[y0, x0] += (1 - fx) * (1 - fy)
+        k[y0, x0 + 1] += fx * (1 - fy)
+        k[y0 + 1, x0] += (1 - fx) * fy
+        k[y0 + 1, x0 + 1] += fx * fy
+    return k / k.sum()
+
+
+def form_image(
+    albedo: np.ndarray,
+    intrinsics: Intrinsics,
+    depth_m: np.ndarray,
+    formation: ImageFormation,
+    rng: np.random.Generator,
+    motion_px: Array | None = None,
+) -> np.ndarray:
+    """Camera image (H, W) uint8 of a scene's albedo through a physical camera.
+
+    Parameters
+    ----------
+    albedo : (H, W) float32 printed levels, 0 black ... 255 white (already
+        box-filtered over each pixel).
+    intrinsics : the camera (focal length for the defocus, principal point
+        for the vignetting).
+    depth_m : (H, W) distance of the scene along the optical axis [m].
+    formation : the camera's optics and sensor.
+    rng : source of the photon and read noise and of the direction of the
+        residual motion blur.
+    motion_px : (2,) image motion during the exposure [px] (e.g. of an arm
+        still moving), smeared symmetrically about the rendered pose.
+
+    Notes
+    -----
+    Order: reflectance, defocus (per pixel: the image blurred at a few sigmas
+    spanning the depth range, interpolated by each pixel's sigma), motion blur,
+    vignetting, electrons (Poisson) plus read noise, gamma, quantisation.
+    """
+    fm = formation
+    H, W = albedo.shape
+    refl = fm.black_reflectance + (fm.white_reflectance - fm.black_reflectance) * (
+        albedo.astype(np.float32) / np.float32(255.0)
+    )
+    if fm.texture > 0:
+        refl = refl * (1.0 + _texture((H, W), fm, rng))
+    focal = float(np.sqrt(intrinsics.K[0, 0] * intrinsics.K[1, 1]))
+    sigma = defocus_sigma_px(depth_m, focal, fm).astype(np.float32)
+    levels = np.unique(np.round(np.linspace(float(sigma.min()), float(sigma.max()), 4), 3))
+    stack = [cv2.GaussianBlur(refl, (0, 0), float(sl)) if sl > 0 else refl for sl in levels]
+    if len(levels) == 1:
+        img = stack[0]
+    else:
+        pos = np.interp(sigma, levels, np.arange(len(levels))).astype(np.float32)
+        i0 = np.minimum(np.floor(pos).astype(int), len(levels) - 2)
+        frac = pos - i0
+        img = np.empty_like(refl)
+        for k in range(len(levels) - 1):
+            m = i0 == k
+            img[m] = stack[k][m] * (1 - frac[m]) + stack[k + 1][m] * frac[m]
+    motion = np.zeros(2) if motion_px is None else np.asarray(motion_px, dtype=float).reshape(2)
+    if fm.motion_blur_px > 0:
+        angle = rng.uniform(0.0, 2.0 * np.pi)
+        motion = motion + fm.motion_blur_px * np.array([np.cos(angle), np.sin(angle)])
+    if np.linalg.norm(motion) > 1e-3:
+        img = cv2.filter2D(img, -1, _motion_kernel(motion), borderType=cv2.BORDER_REPLICATE)
+    if fm.vignetting:
+        cx, cy = intrinsics.K[0, 2], intrinsics.K[1, 2]
+        r2_max = max((x - cx) ** 2 + (y - cy) ** 2 for x in (0, W - 1) for y in (0, H - 1))
+        yy, xx = np.ogrid[0:H, 0:W]
+        r2 = ((xx - cx) ** 2 + (yy - cy) ** 2).astype(np.float32)
+        img = img * (1.0 - np.float32(fm.vignetting) * r2 / np.float32(r2_max))
+    electrons = np.maximum(img * np.float32(fm.white_e / fm.white_reflectance), 0.0)
+    electrons = rng.poisson(electrons).astype(np.float32)
+    electrons += np.float32(fm.read_noise_e) * rng.standard_normal((H, W), dtype=np.float32)
+    signal = np.clip(electrons / np.float32(fm.full_scale_e), 0.0, 1.0)
+    encoded = np.float32(255.0) * signal ** np.float32(1.0 / fm.gamma)
+    return np.clip(np.rint(encoded), 0, 255).astype(np.uint8)
 
 
 def _pattern_extent(spec: TargetSpec) -> tuple[float, float, float, float, float]:
@@ -204,6 +402,8 @@ def render_target(
     T_camera_target: Array,
     options: RenderOptions | None = None,
     rng: np.random.Generator | None = None,
+    formation: ImageFormation | None = None,
+    motion_px: Array | None = None,
 ) -> np.ndarray:
     """Image (height, width) uint8 of the target at a pose, through the lens.
 
@@ -214,8 +414,13 @@ def render_target(
     T_camera_target : (4, 4) pose of the target frame in the camera [m]. A
         target seen from behind (its printed face turned away) is not drawn.
     options : image formation effects; defaults to a clean, sharp image.
-    rng : source of the sensor noise (only drawn from when ``noise_std > 0``);
-        a fixed seed is used when omitted, so the function is pure.
+    rng : source of the sensor noise (only drawn from when ``noise_std > 0``
+        or a physical ``formation`` is given); a fixed seed is used when
+        omitted, so the function is pure.
+    formation : a physical camera (:func:`form_image`) instead of the effects
+        of ``options`` (whose occlusions and background still apply);
+        ``ImageFormation(ideal=True)``: the sampled pattern, nothing else.
+    motion_px : (2,) image motion during the exposure [px] (physical model only).
     """
     opts = options or RenderOptions()
     T = np.asarray(T_camera_target, dtype=float)
@@ -239,6 +444,14 @@ def render_target(
         img = img[:H]
     else:
         img = np.full((H, W), background, np.float32)
+    if formation is not None:
+        for x, y, w, h in opts.occlusion or []:
+            img[max(0, y):max(0, y + h), max(0, x):max(0, x + w)] = background
+        if formation.ideal:
+            return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+        gen = rng if rng is not None else np.random.default_rng(0)
+        depth = _depth_map(intrinsics, T) if facing else np.full((H, W), 1e3, np.float32)
+        return form_image(img, intrinsics, depth, formation, gen, motion_px)
     if opts.blur_sigma_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), float(opts.blur_sigma_px))
     img = img * np.float32(opts.gain) + np.float32(opts.offset)

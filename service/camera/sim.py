@@ -19,7 +19,7 @@ import numpy as np
 
 from service.camera.base import Camera, CameraError, Frame
 from solver.problem import Intrinsics, Setup, TargetSpec, mount_motion
-from solver.render import RenderOptions, render_target
+from solver.render import ImageFormation, RenderOptions, render_target
 from solver.transforms import invert_transform
 
 
@@ -36,6 +36,9 @@ class SimCamera(Camera):
     truth_source : returns the TRUE ``T_base_flange`` (4x4, m) at call time.
     render_options : blur, noise, lighting, occlusions.
     seed : seed of the sensor noise.
+    formation : a physical camera (defocus, photon and read noise, gamma,
+        vignetting, motion blur) replacing the effects of ``render_options``;
+        ``ImageFormation(ideal=True)`` for exact images.
 
     Attributes
     ----------
@@ -55,6 +58,7 @@ class SimCamera(Camera):
         truth_source: Callable[[], np.ndarray],
         render_options: RenderOptions | None = None,
         seed: int = 0,
+        formation: ImageFormation | None = None,
     ):
         self.intrinsics: Intrinsics | None = intrinsics
         self._intrinsics = intrinsics
@@ -64,6 +68,7 @@ class SimCamera(Camera):
         self.Y_true = np.asarray(Y_true, dtype=float)
         self.truth_source = truth_source
         self.render_options = render_options
+        self.formation = formation
         self.black_frames: set[int] = set()
         self.stale_frames: set[int] = set()
         self.last_T_camera_target: np.ndarray | None = None
@@ -94,7 +99,8 @@ class SimCamera(Camera):
             T_ct = self.true_T_camera_target(self.truth_source())
             self.last_T_camera_target = T_ct
             image = render_target(
-                self.target, intrinsics, T_ct, self.render_options, rng=self._rng
+                self.target, intrinsics, T_ct, self.render_options, rng=self._rng,
+                formation=self.formation,
             )
             frame = Frame(image, t_ns, index)
         self._previous = frame

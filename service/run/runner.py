@@ -125,8 +125,7 @@ def _make_camera(config: CellConfig, sim: SimController | None, robot: Robot) ->
         ro = config.sim.render
         return SimCamera(
             intr, config.target.spec(), config.setup, truth[0], truth[1], source,
-            RenderOptions(blur_sigma_px=ro.blur_sigma_px, noise_std=ro.noise_std),
-            seed=config.sim.seed,
+            RenderOptions(), seed=config.sim.seed, formation=ro.image_formation(),
         )
     if c.driver == "opencv":
         from service.camera.opencv import OpenCVCamera

@@ -24,7 +24,7 @@ from service.config import CameraConfig
 from solver.detection import detect_target
 from solver.pnp import solve_pnp
 from solver.problem import Intrinsics, TargetSpec, mount_motion
-from solver.render import RenderOptions
+from solver.render import ImageFormation, RenderOptions, render_target
 from solver.synthetic import default_unknowns, random_station_poses
 from solver.transforms import invert_transform, transform_error
 
@@ -70,6 +70,22 @@ def test_sim_camera_renders_the_board_at_the_true_chain_pose(setup):
         T_ct_true = invert_transform(X) @ mount_motion(setup, T_true) @ Y
         rot_deg, trans_mm = transform_error(pnp.T_camera_target, T_ct_true)
         assert rot_deg < 0.2 and trans_mm < 1.0
+
+
+def test_sim_camera_with_a_physical_formation_renders_it_and_ideal_gives_the_bare_pattern():
+    rng = np.random.default_rng(3)
+    X, Y = default_unknowns("eye_to_hand", rng)
+    T = random_station_poses("eye_to_hand", INTR, BOARD, X, Y, 1, rng)[0]
+    ideal = SimCamera(INTR, BOARD, "eye_to_hand", X, Y, lambda: T,
+                      formation=ImageFormation(ideal=True)).grab().image
+    physical = SimCamera(INTR, BOARD, "eye_to_hand", X, Y, lambda: T, seed=2,
+                         formation=ImageFormation()).grab().image
+    T_ct = invert_transform(X) @ mount_motion("eye_to_hand", T) @ Y
+    np.testing.assert_array_equal(ideal, render_target(BOARD, INTR, T_ct))
+    np.testing.assert_array_equal(
+        physical, render_target(BOARD, INTR, T_ct, rng=np.random.default_rng(2),
+                                formation=ImageFormation()))
+    assert np.any(ideal != physical)
 
 
 def test_sim_camera_frames_pass_check_frame_and_carry_increasing_index_and_time():

@@ -149,3 +149,13 @@ def test_unknown_intrinsics_refinement_names_the_key():
     data["solve"]["refine_intrinsics"] = "sometimes"
     with pytest.raises(ConfigError, match="solve.refine_intrinsics"):
         parse_config(data, "cell.yaml")
+
+
+def test_sim_render_section_gives_the_image_formation_and_ideal_switches_it_off():
+    from service.config import RenderConfig
+    from solver.render import ImageFormation
+
+    assert RenderConfig().image_formation() == ImageFormation()
+    assert RenderConfig(ideal=True).image_formation().ideal
+    extra = RenderConfig(blur_sigma_px=0.8).image_formation()
+    assert extra.lens_blur_sigma_px == pytest.approx(1.0)

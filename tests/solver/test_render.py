@@ -4,10 +4,19 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 
+from solver.detection import detect_target
 from solver.problem import Intrinsics, TargetSpec
 from solver.projection import project_points
-from solver.render import RenderOptions, render_target, target_texture
+from solver.render import (
+    ImageFormation,
+    RenderOptions,
+    defocus_sigma_px,
+    form_image,
+    render_target,
+    target_texture,
+)
 from solver.targets import charuco_board, target_center
 from solver.transforms import make_transform, rotvec_to_matrix
 
@@ -181,3 +190,116 @@ def test_apriltag_texture_is_the_opencv_marker_with_a_one_cell_margin():
     )
     np.testing.assert_array_equal(tex[n:-n, n:-n], marker)
     assert tex.shape == (10 * n, 10 * n)
+
+
+# --- the physical image formation -------------------------------------------------------
+
+SIM_CAMERA = Intrinsics(np.array([[1400.0, 0, 642.5], [0, 1400.0, 508.0], [0, 0, 1]]),
+                        np.array([-0.08, 0.06, 0.0004, -0.0003, 0.0]), 1280, 1024)
+SIM_BOARD = TargetSpec("checkerboard", squares_x=9, squares_y=6, square_size_m=0.03)
+
+
+def _flat(formation: ImageFormation, level: float = 255.0, size: int = 200) -> np.ndarray:
+    albedo = np.full((size, size), level, np.float32)
+    intr = Intrinsics(np.array([[800.0, 0, size / 2], [0, 800.0, size / 2], [0, 0, 1]]),
+                      np.zeros(5), size, size)
+    return form_image(albedo, intr, np.full((size, size), formation.focus_distance_m,
+                                            np.float32), formation, np.random.default_rng(3))
+
+
+def test_ideal_formation_is_the_bare_sampled_pattern():
+    T = facing_pose(BOARD, 0.6, (0.2, -0.1, 0.3))
+    bare = render_target(BOARD, DISTORTED, T)
+    ideal = render_target(BOARD, DISTORTED, T, formation=ImageFormation(ideal=True))
+    np.testing.assert_array_equal(ideal, bare)
+
+
+def test_physical_images_repeat_with_the_seed_and_differ_without_it():
+    T = facing_pose(BOARD, 0.6, (0.2, -0.1, 0.3))
+    f = ImageFormation()
+    a = render_target(BOARD, DISTORTED, T, rng=np.random.default_rng(5), formation=f)
+    b = render_target(BOARD, DISTORTED, T, rng=np.random.default_rng(5), formation=f)
+    c = render_target(BOARD, DISTORTED, T, rng=np.random.default_rng(6), formation=f)
+    np.testing.assert_array_equal(a, b)
+    assert np.any(a != c)
+
+
+def test_defocus_is_the_lens_blur_at_the_focus_distance_and_grows_on_both_sides():
+    f = ImageFormation(focus_distance_m=0.65, lens_blur_sigma_px=0.6)
+    z = np.array([0.3, 0.45, 0.65, 0.9, 2.0])
+    sigma = defocus_sigma_px(z, 1400.0, f)
+    assert sigma[2] == pytest.approx(0.6)
+    assert sigma[0] > sigma[1] > sigma[2] and sigma[4] > sigma[3] > sigma[2]
+
+
+def test_defocus_follows_the_thin_lens_circle_of_confusion():
+    f = ImageFormation(focus_distance_m=1.0, lens_blur_sigma_px=0.0, f_number=2.0,
+                       pixel_pitch_m=5e-6)
+    focal_m = 1000 * 5e-6
+    coc_m = (focal_m / 2.0) * focal_m * 0.5 / (0.5 * (1.0 - focal_m))
+    assert defocus_sigma_px(0.5, 1000.0, f) == pytest.approx(coc_m / 5e-6 / 4)
+
+
+def test_photon_and_read_noise_are_those_of_the_electron_counts():
+    f = ImageFormation(white_e=2000.0, full_scale_e=4000.0, read_noise_e=10.0, gamma=1.0,
+                       vignetting=0.0, texture=0.0, white_reflectance=0.85)
+    img = _flat(f).astype(float)
+    electrons = img * 4000.0 / 255.0
+    assert electrons.mean() == pytest.approx(2000.0, rel=0.01)
+    quantisation = (4000.0 / 255.0) ** 2 / 12
+    assert electrons.var() == pytest.approx(2000.0 + 100.0 + quantisation, rel=0.1)
+
+
+def test_gamma_encodes_the_linear_signal():
+    f = ImageFormation(white_e=1000.0, full_scale_e=4000.0, read_noise_e=0.0, gamma=2.2,
+                       vignetting=0.0, texture=0.0)
+    assert _flat(f).mean() == pytest.approx(255.0 * 0.25 ** (1 / 2.2), abs=0.5)
+
+
+def test_vignetting_darkens_the_corners_by_its_fraction():
+    f = ImageFormation(white_e=3000.0, read_noise_e=0.0, gamma=1.0, vignetting=0.4, texture=0.0)
+    img = _flat(f, size=201).astype(float)
+    centre, corner = img[95:106, 95:106].mean(), img[:5, :5].mean()
+    assert corner / centre == pytest.approx(0.6, abs=0.03)
+
+
+def test_motion_blur_smears_an_edge_along_the_motion_only():
+    albedo = np.zeros((60, 60), np.float32)
+    albedo[:, 30:] = 255.0
+    intr = Intrinsics(np.array([[800.0, 0, 30], [0, 800.0, 30], [0, 0, 1]]), np.zeros(5), 60, 60)
+    f = ImageFormation(lens_blur_sigma_px=0.0, read_noise_e=0.0, white_e=1e6, full_scale_e=1.2e6,
+                       gamma=1.0, vignetting=0.0, texture=0.0)
+    depth = np.full((60, 60), f.focus_distance_m, np.float32)
+
+    def ramp_width(img: np.ndarray) -> int:
+        row = img[30].astype(float)
+        lo, hi = row[:20].mean(), row[40:].mean()
+        return int(np.sum((row > lo + 0.05 * (hi - lo)) & (row < hi - 0.05 * (hi - lo))))
+
+    across = form_image(albedo, intr, depth, f, np.random.default_rng(0), motion_px=(6.0, 0.0))
+    along = form_image(albedo, intr, depth, f, np.random.default_rng(0), motion_px=(0.0, 6.0))
+    assert ramp_width(across) >= 5
+    assert ramp_width(along) <= 1
+
+
+def _corner_rms_px(image, T) -> float:
+    det = detect_target(image, SIM_BOARD)
+    assert det is not None
+    truth = project_points(det.points_target_m, T, SIM_CAMERA)
+    return float(np.sqrt(np.mean((det.corners_px - truth) ** 2)))
+
+
+@pytest.mark.parametrize(("distance_m", "rotvec"), [
+    (0.5, (0.3, 0.2, 0.1)), (0.7, (-0.5, 0.3, 0.4)), (0.9, (0.1, -0.7, -0.2)),
+])
+def test_default_images_have_the_corner_noise_of_real_cameras(distance_m, rotvec):
+    T = facing_pose(SIM_BOARD, distance_m, rotvec)
+    rng = np.random.default_rng(11)
+    image = render_target(SIM_BOARD, SIM_CAMERA, T, rng=rng, formation=ImageFormation())
+    assert 0.03 <= _corner_rms_px(image, T) <= 0.5
+
+
+def test_ideal_images_have_exact_corners():
+    T = facing_pose(SIM_BOARD, 0.7, (-0.5, 0.3, 0.4))
+    image = render_target(SIM_BOARD, SIM_CAMERA, T, formation=ImageFormation(ideal=True))
+    assert _corner_rms_px(image, T) < 0.02
