@@ -36,6 +36,9 @@ _COARSE_PAD = 1
 _STRIP_ROWS = 64
 _TEXELS_PER_SUBSAMPLE = 1.0
 _FAR = -1.0e7
+_POISSON_GAUSSIAN_E = 50.0
+_SIGMA_STEP_PX = 8
+_GAMMA_LUT_SIZE = 1 << 16
 
 
 @dataclass
@@ -201,7 +204,8 @@ def form_image(
         box-filtered over each pixel).
     intrinsics : the camera (focal length for the defocus, principal point
         for the vignetting).
-    depth_m : (H, W) distance of the scene along the optical axis [m].
+    depth_m : (H, W) distance of the scene along the optical axis [m]
+        (smooth: the defocus is evaluated every 8 px and interpolated).
     formation : the camera's optics and sensor.
     rng : source of the photon and read noise and of the direction of the
         residual motion blur.
@@ -210,9 +214,11 @@ def form_image(
 
     Notes
     -----
-    Order: reflectance, defocus (per pixel: the image blurred at a few sigmas
-    spanning the depth range, interpolated by each pixel's sigma), motion blur,
-    vignetting, electrons (Poisson) plus read noise, gamma, quantisation.
+    Order: reflectance (with the print texture), defocus (per pixel: the image
+    blurred at a few sigmas spanning the depth range, interpolated by each
+    pixel's sigma), motion blur, vignetting, electrons with photon noise
+    (Poisson; its Gaussian limit of variance = mean when every pixel collects
+    at least 50 e-) plus read noise, gamma, quantisation to 8 bits.
     """
     fm = formation
     H, W = albedo.shape
@@ -222,19 +228,19 @@ def form_image(
     if fm.texture > 0:
         refl = refl * (1.0 + _texture((H, W), fm, rng))
     focal = float(np.sqrt(intrinsics.K[0, 0] * intrinsics.K[1, 1]))
-    sigma = defocus_sigma_px(depth_m, focal, fm).astype(np.float32)
+    coarse = np.asarray(depth_m, dtype=np.float32)[::_SIGMA_STEP_PX, ::_SIGMA_STEP_PX]
+    sigma = cv2.resize(defocus_sigma_px(coarse, focal, fm).astype(np.float32), (W, H),
+                       interpolation=cv2.INTER_LINEAR)
     levels = np.unique(np.round(np.linspace(float(sigma.min()), float(sigma.max()), 4), 3))
     stack = [cv2.GaussianBlur(refl, (0, 0), float(sl)) if sl > 0 else refl for sl in levels]
     if len(levels) == 1:
         img = stack[0]
     else:
         pos = np.interp(sigma, levels, np.arange(len(levels))).astype(np.float32)
-        i0 = np.minimum(np.floor(pos).astype(int), len(levels) - 2)
-        frac = pos - i0
-        img = np.empty_like(refl)
-        for k in range(len(levels) - 1):
-            m = i0 == k
-            img[m] = stack[k][m] * (1 - frac[m]) + stack[k + 1][m] * frac[m]
+        img = np.zeros_like(refl)
+        for k, blurred in enumerate(stack):
+            w = np.clip(1.0 - np.abs(pos - np.float32(k)), 0.0, 1.0)
+            img += w * blurred
     motion = np.zeros(2) if motion_px is None else np.asarray(motion_px, dtype=float).reshape(2)
     if fm.motion_blur_px > 0:
         angle = rng.uniform(0.0, 2.0 * np.pi)
@@ -248,11 +254,16 @@ def form_image(
         r2 = ((xx - cx) ** 2 + (yy - cy) ** 2).astype(np.float32)
         img = img * (1.0 - np.float32(fm.vignetting) * r2 / np.float32(r2_max))
     electrons = np.maximum(img * np.float32(fm.white_e / fm.white_reflectance), 0.0)
-    electrons = rng.poisson(electrons).astype(np.float32)
-    electrons += np.float32(fm.read_noise_e) * rng.standard_normal((H, W), dtype=np.float32)
+    if float(electrons.min()) >= _POISSON_GAUSSIAN_E:
+        sd = np.sqrt(electrons + np.float32(fm.read_noise_e) ** 2)
+        electrons += sd * rng.standard_normal((H, W), dtype=np.float32)
+    else:
+        electrons = rng.poisson(electrons).astype(np.float32)
+        electrons += np.float32(fm.read_noise_e) * rng.standard_normal((H, W), dtype=np.float32)
     signal = np.clip(electrons / np.float32(fm.full_scale_e), 0.0, 1.0)
-    encoded = np.float32(255.0) * signal ** np.float32(1.0 / fm.gamma)
-    return np.clip(np.rint(encoded), 0, 255).astype(np.uint8)
+    codes = np.arange(_GAMMA_LUT_SIZE, dtype=np.float64) / (_GAMMA_LUT_SIZE - 1)
+    lut = np.clip(np.rint(255.0 * codes ** (1.0 / fm.gamma)), 0, 255).astype(np.uint8)
+    return lut[np.rint(signal * np.float32(_GAMMA_LUT_SIZE - 1)).astype(np.int32)]
 
 
 def _pattern_extent(spec: TargetSpec) -> tuple[float, float, float, float, float]:
