@@ -198,7 +198,9 @@ class ApiConfig(_Strict):
 class RenderConfig(_Strict):
     """The simulated camera's image formation (:class:`solver.render.ImageFormation`).
 
-    ``ideal: true`` renders the bare pattern (exact corners, for tests). The
+    ``ideal: true`` renders the bare pattern (exact corners, for tests; two
+    frames at a standing pose are then identical, which a run's stale-frame
+    check rejects as a frozen camera). The
     defaults give 0.05-0.3 px corner noise (``benchmarks/sim_camera_noise.py``).
     ``blur_sigma_px`` and ``noise_std`` add blur (in quadrature with the lens
     blur) and read noise (grey levels at the linear scale) on top.
