@@ -209,6 +209,7 @@ class SimConfig(_Strict):
     reported_error: Literal["none", "realistic"] = "realistic"
     render: RenderConfig = RenderConfig()
     faults: SimFaultsConfig = SimFaultsConfig()
+    start_joints_rad: Vec6 | None = None  # where the simulated arm stands at start (default: home)
     truth: dict[str, Matrix4]
 
     @field_validator("truth")

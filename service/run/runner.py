@@ -28,6 +28,7 @@ from service.log.recording import RunRecorder
 from service.robot.base import ProtectiveStop, Robot, RobotError
 from service.run.cell import GuessErrors, envelope_of, intrinsics_of, plan_request, solve_options
 from service.run.events import Event, EventSink
+from service.run.motion import HOME_ADVICE, MoveGuard
 from service.run.pipeline import prepare, result_json, solve
 from service.run.simcell import FaultyCamera, SimCellError, SimController
 from solver.calibrate import SolveOptions
@@ -92,7 +93,8 @@ def _make_robot(config: CellConfig, sim: SimController | None) -> Robot:
     if r.driver == "simulated":
         from service.robot.simulated import SimulatedRobot
 
-        return SimulatedRobot(model_name=r.model, q_start=np.asarray(r.home_joints_rad))
+        start = config.sim.start_joints_rad if config.sim is not None else None
+        return SimulatedRobot(model_name=r.model, q_start=np.asarray(start or r.home_joints_rad))
     from service.robot.ur import SafetyLimits, URRobot
 
     limits = SafetyLimits(
@@ -202,12 +204,20 @@ class _Run:
         T = fk(self.model, q) @ self.Y_guess
         return pts @ T[:3, :3].T + T[:3, 3]
 
+    def path_check(self, q: Array, q_from: Array | None = None):
+        """The check of the moveJ path from ``q_from`` (default: where the arm stands) to ``q``."""
+        guard = MoveGuard(self.config.setup, self.model, self.q_home, self.envelope, self.spec,
+                          self.X_guess, self.Y_guess)
+        start = self.robot.joints() if q_from is None else q_from
+        return guard.check(np.asarray(start, dtype=float), np.asarray(q, dtype=float))
+
     def move(self, q: Array, label: str) -> None:
-        """A safety-checked, cancellable blocking move."""
+        """A safety-checked (the whole moveJ path), cancellable blocking move."""
         self.check_cancel()
-        reason = self._static_check(q)
-        if reason:
-            raise RobotError(f"refusing to move to {label}: {reason}")
+        verdict = self.path_check(q)
+        if not verdict.safe:
+            advice = f"; {HOME_ADVICE}" if label == "home" else ""
+            raise RobotError(f"refusing to move to {label}: {verdict.reason}{advice}")
         done = threading.Event()
 
         def watch() -> None:
@@ -528,6 +538,11 @@ class _Run:
             checks["at_home"] = False
             self.emit("log", "the arm is not at the home pose; the run would move it home first",
                       level="warning")
+            verdict = self.path_check(self.q_home)
+            checks["path_home_safe"] = verdict.safe
+            if not verdict.safe:
+                self.emit("log", f"the path home is not safe: {verdict.reason}; {HOME_ADVICE}",
+                          level="warning")
         else:
             checks["at_home"] = True
             self.capture("home")

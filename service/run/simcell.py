@@ -94,7 +94,8 @@ class SimController:
                     f"simulated controller exited at start-up (code {self.proc.returncode})"
                 )
             if all(_port_open(self.host, p) for p in (*UR_PORTS, CONTROL_PORT)):
-                self.request({"cmd": "set_joints", "q": list(self.config.robot.home_joints_rad)})
+                start = sim.start_joints_rad or self.config.robot.home_joints_rad
+                self.request({"cmd": "set_joints", "q": list(start)})
                 return self
             time.sleep(0.1)
         self.stop()
