@@ -77,6 +77,7 @@ class CameraConfig(_Strict):
     intrinsics_file: str | None = None
     exposure: float | None = None
     flush_frames: int = Field(2, ge=0)
+    max_bad_frames: int = Field(3, ge=1, le=100)  # unusable (stale/black) frames in a row: abort
 
     @field_validator("K")
     @classmethod
@@ -201,6 +202,8 @@ class SimFaultsConfig(_Strict):
     black_frame_at_poses: list[int] = []
     stale_frame_at_poses: list[int] = []
     target_hidden_at_poses: list[int] = []
+    camera_frozen_from_pose: int | None = Field(None, ge=1)  # every grab from then: the last frame
+    camera_black_from_pose: int | None = Field(None, ge=1)  # every grab from then: a black frame
 
 
 class SimConfig(_Strict):

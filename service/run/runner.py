@@ -30,6 +30,7 @@ from service.run.cell import GuessErrors, envelope_of, intrinsics_of, plan_reque
 from service.run.events import Event, EventSink
 from service.run.motion import HOME_ADVICE, MoveGuard
 from service.run.pipeline import prepare, result_json, solve
+from service.run.safestate import decide_safe_state
 from service.run.simcell import FaultyCamera, SimCellError, SimController
 from solver.calibrate import SolveOptions
 from solver.detection import detect_target_with_reason
@@ -164,6 +165,7 @@ class _Run:
         self.camera: Camera | None = None
         self.sim: SimController | None = None
         self.last_frame: Frame | None = None
+        self.bad_frames = 0
         self.step = "start"
         self.X_guess, self.Y_guess = config.guesses()
         self.guess_errors: GuessErrors | None = None
@@ -241,12 +243,27 @@ class _Run:
 
     # --- capture ------------------------------------------------------------
     def grab_checked(self) -> tuple[Frame | None, str | None]:
+        """A frame that passed :func:`check_frame`, or None and why (one retry).
+
+        Raises CameraError after ``camera.max_bad_frames`` unusable frames in a
+        row (across poses): a camera that stopped delivering new images ends
+        the run before the arm makes its moves for nothing.
+        """
         for attempt in range(2):
             frame = self.camera.grab()
             reason = check_frame(frame, self.last_frame)
             if reason is None:
                 self.last_frame = frame
+                self.bad_frames = 0
                 return frame, None
+            self.bad_frames += 1
+            limit = self.config.camera.max_bad_frames
+            if self.bad_frames >= limit:
+                raise CameraError(
+                    f"{self.bad_frames} unusable frames in a row (camera.max_bad_frames "
+                    f"{limit}; last: {reason}): the camera has stopped delivering new images; "
+                    "check its cable, trigger and exposure"
+                )
             self.emit("log", f"camera: {reason}" + (", retrying" if attempt == 0 else ""),
                       level="warning")
         return None, reason
@@ -311,9 +328,11 @@ class _Run:
                              f"protective stop {st.protective_stop}, e-stop {st.emergency_stop}")
         self.camera = _make_camera(cfg, self.sim, self.robot)
         f = cfg.sim.faults if cfg.sim is not None else None
-        if f and (f.black_frame_at_poses or f.stale_frame_at_poses or f.target_hidden_at_poses):
+        if f and (f.black_frame_at_poses or f.stale_frame_at_poses or f.target_hidden_at_poses
+                  or f.camera_frozen_from_pose or f.camera_black_from_pose):
             self.camera = FaultyCamera(self.camera, f.black_frame_at_poses,
-                                       f.stale_frame_at_poses, f.target_hidden_at_poses)
+                                       f.stale_frame_at_poses, f.target_hidden_at_poses,
+                                       f.camera_frozen_from_pose, f.camera_black_from_pose)
 
     def inject_motion_fault(self, pose: int) -> None:
         f = self.config.sim.faults if self.config.sim is not None else None
@@ -520,11 +539,12 @@ class _Run:
         except (RobotError, CameraError, CalibrationError, PlanningError, SimCellError,
                 ValueError) as e:
             self._stop_robot()
-            return self._fail(f"{self.step}: {e}", mcap_path, plan_json)
+            msg = f"{self.step}: {e}"
+            return self._fail(f"{msg}; {self.end_in_safe_state()}", mcap_path, plan_json)
         except Exception as e:  # noqa: BLE001 - a run must end with a state, whatever broke
             self._stop_robot()
-            return self._fail(f"{self.step}: unexpected {type(e).__name__}: {e}", mcap_path,
-                              plan_json)
+            msg = f"{self.step}: unexpected {type(e).__name__}: {e}"
+            return self._fail(f"{msg}; {self.end_in_safe_state()}", mcap_path, plan_json)
         finally:
             self._close()
 
@@ -561,6 +581,33 @@ class _Run:
     def _fail(self, msg: str, mcap_path: Path, plan_json: dict | None) -> RunOutcome:
         self.emit("error", msg, level="error")
         return RunOutcome("failed", None, str(mcap_path), msg, plan_json)
+
+    def end_in_safe_state(self) -> str:
+        """After a failure: return home when that path is safe, else stay stopped.
+
+        See :mod:`service.run.safestate`; returns the one-line outcome, also
+        emitted as a ``safe_state`` event with the joints the arm ends at.
+        """
+        if self.robot is None or self.options.mode == "dry_run":
+            return "the arm was not moved"
+        state = q = verdict = None
+        with contextlib.suppress(Exception):
+            state = self.robot.state()
+            q = np.asarray(self.robot.joints(), dtype=float)
+            verdict = self.path_check(self.q_home, q_from=q)
+        decision = decide_safe_state(state, q, self.q_home, verdict)
+        why = decision.why
+        if decision.action == "return_home":
+            try:
+                self.move(self.q_home, "home")
+            except (RobotError, RunCancelledError) as e:
+                self._stop_robot()
+                why = f"the arm is stopped where it is (the return home failed: {e or 'cancelled'})"
+        end_q = None
+        with contextlib.suppress(Exception):
+            end_q = [float(v) for v in self.robot.joints()]
+        self.emit("safe_state", why, level="warning", action=decision.action, joints=end_q)
+        return why
 
     def _stop_robot(self) -> None:
         if self.robot is not None:

@@ -135,26 +135,42 @@ class FaultyCamera:
 
     ``arm(label)`` is called before each capture; a black or stale frame is
     served once (the sequencer's retry then gets a good one), a hidden target
-    on every grab at that pose (as if it were out of view).
+    on every grab at that pose (as if it were out of view). From pose
+    ``frozen_from`` on the camera is frozen (every grab returns the last
+    frame again, as a camera that stopped delivering new images), from
+    ``black_from`` on every frame is black.
     """
 
-    def __init__(self, camera, black: list[int], stale: list[int], hidden: list[int]):
+    def __init__(self, camera, black: list[int], stale: list[int], hidden: list[int],
+                 frozen_from: int | None = None, black_from: int | None = None):
         self.camera = camera
         self.intrinsics = camera.intrinsics
         self.black, self.stale, self.hidden = set(black), set(stale), set(hidden)
+        self.frozen_from, self.black_from = frozen_from, black_from
         self.pending: str | None = None
         self.hide = False
+        self.frozen = False
+        self.all_black = False
         self.last = None
 
     def arm(self, label: str) -> None:
         k = int(label.split()[-1]) if label.startswith("pose ") else None
         self.pending = "black" if k in self.black else "stale" if k in self.stale else None
         self.hide = k in self.hidden
+        if k is not None and self.frozen_from is not None and k >= self.frozen_from:
+            self.frozen = True
+        if k is not None and self.black_from is not None and k >= self.black_from:
+            self.all_black = True
 
     def grab(self):
         from dataclasses import replace
 
+        if self.frozen and self.last is not None:
+            return self.last
         frame = self.camera.grab()
+        if self.all_black:
+            self.last = replace(frame, image=np.zeros_like(frame.image))
+            return self.last
         if self.pending == "black" or self.hide:
             level = 0 if self.pending == "black" else 100
             frame = replace(frame, image=np.full_like(frame.image, level))
