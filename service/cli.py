@@ -161,6 +161,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config)
     X, Y = cfg.guesses()
+    if X is None or Y is None:
+        raise UserError(f"{args.config}: guess: `handeye plan` plans from the config's guess, "
+                        "which is not given; `handeye calibrate --confirm` measures the camera "
+                        "first and shows the plan it will run")
     req = plan_request(cfg, X, Y, n_poses=args.n_poses)
     plan = plan_poses(req)
     if args.preview and not cv2.imwrite(str(args.preview), render_preview(plan, req)):
@@ -247,7 +251,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         print(_dump(res))
     elif res.get("dry_run"):
         print("dry run: checks " + ", ".join(f"{k}={v}" for k, v in res["checks"].items()))
-        print(_plan_table(res["plan"]))
+        if res.get("plan"):
+            print(_plan_table(res["plan"]))
+        else:
+            print("no plan: the config has no guess; the run plans after its bootstrap "
+                  "(review that plan with --confirm)")
         print(f"log: {res['mcap_path']}")
     else:
         print(_summary(res, title=f"handeye calibrate {args.config}"))

@@ -148,6 +148,10 @@ class PlanConfig(_Strict):
     tilt_band_deg: tuple[float, float] = (15.0, 45.0)
     margin_px: float = Field(40.0, ge=0)
     bootstrap_rotation_deg: float = Field(6.0, gt=0, le=30)
+    bootstrap_translation_m: float = Field(0.02, ge=0, le=0.1)
+    bootstrap_retakes: int = Field(2, ge=0, le=10)
+    bootstrap_max_rotation_deg_1sigma: float = Field(2.0, gt=0, le=10)
+    bootstrap_max_translation_mm_1sigma: float = Field(20.0, gt=0, le=100)
     seed: int = 0
     guess_error_camera_deg: float = Field(5.0, ge=0, le=30)
     guess_error_camera_m: float = Field(0.05, ge=0, le=0.5)
@@ -204,6 +208,8 @@ class SimFaultsConfig(_Strict):
     target_hidden_at_poses: list[int] = []
     camera_frozen_from_pose: int | None = Field(None, ge=1)  # every grab from then: the last frame
     camera_black_from_pose: int | None = Field(None, ge=1)  # every grab from then: a black frame
+    black_frames_at_bootstrap: list[int] = []  # stations (0 = home): black at the first capture
+    lagging_frame_at_bootstrap: list[int] = []  # stations: the previous station's view, once
 
 
 class SimConfig(_Strict):
@@ -233,7 +239,7 @@ class CellConfig(_Strict):
     robot: RobotConfig
     camera: CameraConfig
     target: TargetConfig
-    guess: dict[str, Matrix4 | Vec6]
+    guess: dict[str, Matrix4 | Vec6] = {}
     envelope: EnvelopeConfig
     plan: PlanConfig = PlanConfig()
     solve: SolveConfig = SolveConfig()
@@ -262,10 +268,18 @@ class CellConfig(_Strict):
                 )
         return v
 
-    def guesses(self) -> tuple[np.ndarray, np.ndarray]:
-        """Rough ``X`` and ``Y`` (4x4, rotation made exactly orthonormal)."""
+    def guesses(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Rough ``X`` and ``Y`` (4x4, rotation made exactly orthonormal); None when not given.
+
+        Every guess is optional: the run measures both unknowns itself (the
+        bootstrap); a guess serves the first small moves' safety checks and
+        ``handeye plan``.
+        """
         out = []
         for name in unknown_names(self.setup):
+            if name not in self.guess:
+                out.append(None)
+                continue
             a = np.asarray(self.guess[name], dtype=float)
             if a.shape == (6,):
                 out.append(pose_to_transform(a))
@@ -302,9 +316,11 @@ def parse_config(
         more = f" (and {len(e.errors()) - 1} more problems)" if len(e.errors()) > 1 else ""
         raise ConfigError(f"{source}: {key}: {msg}{more}") from None
     x_name, y_name = unknown_names(cfg.setup)
+    for key in cfg.guess:
+        if key not in (x_name, y_name):
+            raise ConfigError(f"{source}: guess.{key}: not an unknown of setup {cfg.setup} "
+                              f"(expected {x_name} and/or {y_name})")
     for name in (x_name, y_name):
-        if name not in cfg.guess:
-            raise ConfigError(f"{source}: guess.{name}: required for setup {cfg.setup}")
         if cfg.sim is not None and name not in cfg.sim.truth:
             raise ConfigError(f"{source}: sim.truth.{name}: required for setup {cfg.setup}")
     try:

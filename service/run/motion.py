@@ -53,10 +53,16 @@ class MoveGuard:
     step_rad: float = DEFAULT_STEP_RAD
 
     def mount(self) -> tuple[Array | None, Array | None]:
-        """``(tool_points_flange, T_base_camera)`` from the current estimates."""
-        if self.X is None or self.Y is None:
-            return None, None
-        return mount_points(self.setup, np.asarray(self.X), np.asarray(self.Y), self.target)
+        """``(tool_points_flange, T_base_camera)`` from the current estimates.
+
+        Each part is None while the estimate it needs is unknown.
+        """
+        X = None if self.X is None else np.asarray(self.X, dtype=float)
+        Y = None if self.Y is None else np.asarray(self.Y, dtype=float)
+        if self.setup == "eye_to_hand":
+            tool = None if Y is None else mount_points(self.setup, np.eye(4), Y, self.target)[0]
+            return tool, X
+        return (None if X is None else mount_points(self.setup, X, np.eye(4), self.target)[0]), None
 
     def check(self, q_from: Array, q_to: Array) -> PathCheck:
         """The verdict on the moveJ path from ``q_from`` to ``q_to`` (6,) [rad]."""

@@ -17,7 +17,7 @@ from typing import Literal
 
 import numpy as np
 
-from planner.kinematics import fk, fk_frames, ik_nearest
+from planner.kinematics import fk, fk_frames
 from planner.models import get_model
 from planner.plan import Plan, PlanningError, plan_poses
 from planner.safety import check_configuration
@@ -32,15 +32,12 @@ from service.run.motion import HOME_ADVICE, MoveGuard
 from service.run.pipeline import prepare, result_json, solve
 from service.run.safestate import decide_safe_state
 from service.run.simcell import FaultyCamera, SimCellError, SimController
-from solver.calibrate import SolveOptions
 from solver.detection import detect_target_with_reason
 from solver.problem import CalibrationError, Detection, unknown_names
 from solver.targets import target_points
 from solver.transforms import (
     Array,
     invert_transform,
-    make_transform,
-    rotvec_to_matrix,
     transform_error,
 )
 
@@ -200,7 +197,7 @@ class _Run:
         return self.X_guess if self.config.setup == "eye_to_hand" else None
 
     def _target_points_base(self, q: Array) -> Array | None:
-        if self.config.setup != "eye_to_hand":
+        if self.config.setup != "eye_to_hand" or self.Y_guess is None:
             return None
         _, pts = target_points(self.spec)
         T = fk(self.model, q) @ self.Y_guess
@@ -329,10 +326,12 @@ class _Run:
         self.camera = _make_camera(cfg, self.sim, self.robot)
         f = cfg.sim.faults if cfg.sim is not None else None
         if f and (f.black_frame_at_poses or f.stale_frame_at_poses or f.target_hidden_at_poses
-                  or f.camera_frozen_from_pose or f.camera_black_from_pose):
+                  or f.camera_frozen_from_pose or f.camera_black_from_pose
+                  or f.black_frames_at_bootstrap or f.lagging_frame_at_bootstrap):
             self.camera = FaultyCamera(self.camera, f.black_frame_at_poses,
                                        f.stale_frame_at_poses, f.target_hidden_at_poses,
-                                       f.camera_frozen_from_pose, f.camera_black_from_pose)
+                                       f.camera_frozen_from_pose, f.camera_black_from_pose,
+                                       f.black_frames_at_bootstrap, f.lagging_frame_at_bootstrap)
 
     def inject_motion_fault(self, pose: int) -> None:
         f = self.config.sim.faults if self.config.sim is not None else None
@@ -349,47 +348,13 @@ class _Run:
             self.move(self.q_home, "home")
 
     def bootstrap(self) -> tuple[Array, Array]:
-        self.set_step("bootstrap", "bootstrap: a few small rotations at home")
-        T_home = fk(self.model, self.q_home)
-        angle = np.radians(self.config.plan.bootstrap_rotation_deg)
-        rots = [[angle, 0, 0], [-angle, 0, 0], [0, angle, 0], [0, -angle, 0], [0, 0, 2 * angle]]
-        poses = [("home", self.q_home)]
-        for k, rv in enumerate(rots):
-            q = ik_nearest(self.model, T_home @ make_transform(rotvec_to_matrix(rv), np.zeros(3)),
-                           self.q_home)
-            if q is not None and self._static_check(q) is None:
-                poses.append((f"bootstrap {k + 1}", q))
-        for label, q in poses:
-            self.move(q, label)
-            self.capture(label)
-        det0 = self.captured.detections[0][0]
-        if det0 is None:
-            raise CalibrationError(
-                "the target is not visible from the home pose: check the home joints, the "
-                "target mounting and the camera (see the MCAP log for the frame)"
-            )
-        try:
-            res = solve(self._prepared(), SolveOptions(model_robot_noise=False))
-            X, Y = res.X, res.Y
-            dr, dt = transform_error(X, self.X_guess)
-            self.emit("residuals", f"bootstrap estimate differs from the guess by {dt:.1f} mm, "
-                      f"{dr:.2f} deg", rotation_deg=dr, translation_mm=dt)
-            if dt > 200 or dr > 20:
-                self.emit("log", "bootstrap estimate is far from the guess; planning from the "
-                          "guess instead", level="warning")
-                return self.X_guess, self.Y_guess
-            u = res.uncertainty
-            self.guess_errors = GuessErrors(
-                camera_deg=max(BOOTSTRAP_FLOOR_DEG, 5 * u.rotation_deg_1sigma),
-                camera_m=max(BOOTSTRAP_FLOOR_M, 5e-3 * u.translation_mm_1sigma),
-                target_deg=max(BOOTSTRAP_FLOOR_DEG, 5 * u.rotation_deg_1sigma_target),
-                target_m=max(BOOTSTRAP_FLOOR_M, 5e-3 * u.translation_mm_1sigma_target),
-            )
-            return X, Y
-        except CalibrationError as e:
-            self.emit("log", f"bootstrap solve failed ({e}); planning from the guess",
-                      level="warning")
-            return self.X_guess, self.Y_guess
+        """Measure ``X`` and ``Y`` from small motions at home (:mod:`service.run.bootstrap`)."""
+        from service.run.bootstrap import measure
+
+        self.set_step("bootstrap", "bootstrap: small rotations and translations at home")
+        X, Y, errors = measure(self)
+        self.guess_errors = GuessErrors(*errors)
+        return X, Y
 
     def plan(self, X: Array, Y: Array, n_poses: int | None) -> Plan:
         self.set_step("plan", "planning calibration poses")
@@ -571,6 +536,12 @@ class _Run:
         checks["home_inside_envelope"] = reason is None
         if reason:
             raise RobotError(f"the home pose violates the envelope: {reason}")
+        if self.X_guess is None or self.Y_guess is None:
+            self.emit("log", "no guess in the config: the plan is made after the bootstrap "
+                      "measures the camera; review it with `handeye calibrate --confirm`")
+            self.emit("result", "dry run complete: nothing moved", checks=checks)
+            return RunOutcome("succeeded", {"dry_run": True, "checks": checks, "plan": None,
+                                            "mcap_path": str(mcap_path)}, str(mcap_path), None)
         plan = self.plan(self.X_guess, self.Y_guess, self.options.n_poses)
         plan_json = plan.to_json_dict()
         self.emit("result", "dry run complete: nothing moved", checks=checks)

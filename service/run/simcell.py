@@ -139,11 +139,22 @@ class FaultyCamera:
     ``frozen_from`` on the camera is frozen (every grab returns the last
     frame again, as a camera that stopped delivering new images), from
     ``black_from`` on every frame is black.
+
+    At the bootstrap stations (0 = home, k = ``bootstrap k``), the first
+    capture at a station in ``bootstrap_black`` gets only black frames, and
+    the first at a station in ``bootstrap_lagging`` a new exposure of the
+    previous station's view (a frame taken before the arm had arrived: it
+    passes the frame check and shows the target, at the wrong pose).
     """
 
     def __init__(self, camera, black: list[int], stale: list[int], hidden: list[int],
-                 frozen_from: int | None = None, black_from: int | None = None):
+                 frozen_from: int | None = None, black_from: int | None = None,
+                 bootstrap_black: list[int] = (), bootstrap_lagging: list[int] = ()):
         self.camera = camera
+        self.bootstrap_black, self.bootstrap_lagging = set(bootstrap_black), set(bootstrap_lagging)
+        self.seen: set[str] = set()
+        self.station_fault: str | None = None
+        self.previous_view = None
         self.intrinsics = camera.intrinsics
         self.black, self.stale, self.hidden = set(black), set(stale), set(hidden)
         self.frozen_from, self.black_from = frozen_from, black_from
@@ -154,6 +165,15 @@ class FaultyCamera:
         self.last = None
 
     def arm(self, label: str) -> None:
+        station = 0 if label == "home" else (
+            int(label.split()[-1]) if label.startswith("bootstrap ") else None)
+        self.station_fault = None
+        if station is not None and label not in self.seen:
+            self.seen.add(label)
+            self.station_fault = ("black" if station in self.bootstrap_black else
+                                  "lagging" if station in self.bootstrap_lagging else None)
+        if self.last is not None:
+            self.previous_view = self.last
         k = int(label.split()[-1]) if label.startswith("pose ") else None
         self.pending = "black" if k in self.black else "stale" if k in self.stale else None
         self.hide = k in self.hidden
@@ -168,6 +188,14 @@ class FaultyCamera:
         if self.frozen and self.last is not None:
             return self.last
         frame = self.camera.grab()
+        if self.station_fault == "black":
+            return replace(frame, image=np.zeros_like(frame.image))
+        if self.station_fault == "lagging" and self.previous_view is not None:
+            old = self.previous_view.image.astype(np.int16)
+            noise = np.random.default_rng(frame.t_ns % 2**32).integers(-2, 3, old.shape)
+            image = np.clip(old + noise, 0, 255).astype(np.uint8)
+            self.last = replace(frame, image=image)
+            return self.last
         if self.all_black:
             self.last = replace(frame, image=np.zeros_like(frame.image))
             return self.last

@@ -63,10 +63,19 @@ def test_unknown_robot_model_lists_the_known_ones():
         parse_config(d, source="cell.yaml")
 
 
-def test_missing_guess_for_the_setup_is_named():
+def test_every_guess_is_optional():
     d = _sim()
     del d["guess"]["T_flange_target"]
-    with pytest.raises(ConfigError, match=r"guess.T_flange_target: required for setup eye_to_hand"):
+    assert parse_config(d).guesses()[1] is None
+    del d["guess"]
+    assert parse_config(d).guesses() == (None, None)
+
+
+def test_a_guess_of_the_other_setup_is_named():
+    d = _sim()
+    d["guess"]["T_flange_camera"] = d["guess"].pop("T_base_camera")
+    with pytest.raises(ConfigError, match=r"guess.T_flange_camera: not an unknown of setup "
+                                          r"eye_to_hand"):
         parse_config(d, source="cell.yaml")
 
 
