@@ -40,6 +40,10 @@ target:
   # charuco: marker_size_m: 0.022, dictionary: DICT_5X5_100
   # apriltag: family: 36h11, id: 10, size_m: 0.048
 
+# Optional, each of them: the run measures both unknowns itself from small moves at home
+# (the bootstrap) and plans from that measurement. A guess serves the safety checks of
+# those first small moves and `handeye plan`; one that disagrees with the measurement is
+# reported and not used.
 guess:                       # rough values (a few cm / deg) from a tape measure
   T_base_camera: [[-1.0, 0.0, 0.0, -0.1], [0.0, 0.17, -0.985, 1.15], [0.0, -0.985, -0.17, 0.55], [0.0, 0.0, 0.0, 1.0]]
   T_flange_target: [[1.0, 0.0, 0.0, -0.105], [0.0, -1.0, 0.0, 0.06], [0.0, 0.0, -1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
