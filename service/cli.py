@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 EXIT_USER_ERROR = 2
+EXIT_CANCELLED = 5
 
 
 class UserError(Exception):
@@ -28,11 +29,12 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from service.dataset import DatasetError
     from service.log.logreader import LogError
     from service.robot.base import RobotError
+    from service.run.planfile import PlanFileError
     from service.run.simcell import SimCellError
     from solver.problem import CalibrationError
 
     return (UserError, ConfigError, DatasetError, CalibrationError, PlanningError, LogError,
-            RobotError, CameraError, SimCellError, FileNotFoundError)
+            RobotError, CameraError, SimCellError, PlanFileError, FileNotFoundError)
 
 
 def _dump(obj: dict) -> str:
@@ -170,8 +172,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if args.preview and not cv2.imwrite(str(args.preview), render_preview(plan, req)):
         raise UserError(f"{args.preview}: cannot write the preview image")
     if args.json:
-        pj = plan.to_json_dict()
-        print(_dump({"poses": pj["poses"], "predicted_sigma": pj["predicted_sigma"]}))
+        from service.run.planfile import plan_document
+
+        print(_dump(plan_document(plan, cfg, X, Y, "guess")))
         return 0
     print(_plan_table(plan.to_json_dict()))
     if args.preview:
@@ -207,6 +210,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         speed_scale=args.speed_scale, out_dir=Path(args.out) if args.out else None,
         preview_path=Path(args.preview) if args.preview else None,
     )
+    _operator_options(args, cfg, opts)
     show = not args.json
     bar_state: dict = {}
 
@@ -245,7 +249,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         print(f"handeye: calibration {outcome.state}: {outcome.error}", file=sys.stderr)
         if outcome.mcap_path:
             print(f"handeye: every captured frame is in {outcome.mcap_path}", file=sys.stderr)
-        return 1
+        return EXIT_CANCELLED if outcome.state == "cancelled" else 1
     res = outcome.result
     if args.json:
         print(_dump(res))
@@ -260,6 +264,35 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     else:
         print(_summary(res, title=f"handeye calibrate {args.config}"))
     return 0 if res.get("dry_run") or res.get("accepted") else 3
+
+
+def _operator_options(args: argparse.Namespace, cfg, opts) -> None:
+    """``--plan-file`` (checked against the cell before anything moves) and ``--confirm``."""
+    if args.plan_file:
+        from service.run.planfile import load_plan_file, recheck_plan
+
+        if args.dry_run:
+            raise UserError("--plan-file: not with --dry-run (the dry run plans from the guess)")
+        opts.plan_file = load_plan_file(args.plan_file)
+        recheck_plan(opts.plan_file, cfg, where=args.plan_file)
+    if args.confirm:
+        if args.dry_run:
+            raise UserError("--confirm: not with --dry-run (a dry run moves nothing)")
+        opts.approve = _ask_on_stdin
+
+
+def _ask_on_stdin(plan_doc: dict, preview_path: Path) -> bool:
+    """Show the plan on stderr and ask on stdin; only ``y``/``yes`` approves."""
+    print(_plan_table(plan_doc), file=sys.stderr)
+    print(f"contact sheet of the predicted views: {preview_path}", file=sys.stderr)
+    print(f"moveJ travel {plan_doc.get('travel_time_s', float('nan')):.1f} s; "
+          "run this plan now? [y/N] ", end="", file=sys.stderr, flush=True)
+    try:
+        answer = sys.stdin.readline() if sys.stdin is not None else ""
+    except (OSError, ValueError):
+        answer = ""
+    print(file=sys.stderr)
+    return answer.strip().lower() in ("y", "yes")
 
 
 # --- replay / export --------------------------------------------------------
@@ -345,6 +378,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--n-poses", type=int, default=None, help="override plan.n_poses")
     s.add_argument("--speed-scale", type=float, default=None, help="override robot.speed_scale")
     s.add_argument("--preview", metavar="FILE.png", help="write the plan's preview image")
+    s.add_argument("--confirm", action="store_true",
+                   help="after the bootstrap and planning, show the plan that will run (table "
+                        "and contact sheet) and ask on stdin before the first planned move; "
+                        f"anything but yes cancels (exit {EXIT_CANCELLED}), the arm at home")
+    s.add_argument("--plan-file", metavar="PLAN.json",
+                   help="run this saved plan exactly (from `handeye plan --json` or a job's "
+                        "plan), after checking it against the cell: config hash, model, home, "
+                        "every pose and path (exit 2 on any mismatch)")
     s.set_defaults(func=cmd_calibrate)
 
     s = sub.add_parser("replay", help="audit a run: re-detect, re-solve, compare with its log")

@@ -162,6 +162,12 @@ class PlanConfig(_Strict):
     robot_translation_noise_mm: float | None = Field(None, ge=0, le=10)
 
 
+class RunConfig(_Strict):
+    """The operator in the loop."""
+
+    approval_timeout_s: float = Field(600.0, gt=0, le=86400)  # a plan not approved by then cancels
+
+
 class SolveConfig(_Strict):
     model_robot_noise: bool = True
     robot_prior: Literal["auto", "estimated"] = "auto"
@@ -246,6 +252,7 @@ class CellConfig(_Strict):
     acceptance: AcceptanceConfig = AcceptanceConfig()
     output: OutputConfig = OutputConfig()
     api: ApiConfig = ApiConfig()
+    run: RunConfig = RunConfig()
     sim: SimConfig | None = None
 
     @field_validator("guess")

@@ -31,9 +31,16 @@ from fastapi import APIRouter, Body, Depends, FastAPI, HTTPException, Query, Req
 from fastapi import Path as PathParam
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
+from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from service.api.jobs import JobManager, NoActiveTransformError, RobotBusyError
 from service.api.metrics import CONTENT_TYPE, render_metrics
@@ -93,6 +100,18 @@ class StartRequest(_Body):
     speed_scale: float | None = Field(
         None, gt=0, le=1, allow_inf_nan=False, description="overrides robot.speed_scale"
     )
+    confirm: bool = Field(
+        False,
+        description="after the bootstrap and planning, wait in state awaiting_approval (the "
+        "plan at /calibrations/{id}/plan, its contact sheet at /plan/preview.png) for POST "
+        "/calibrations/{id}/approve; a cancel or run.approval_timeout_s cancels",
+    )
+
+    @model_validator(mode="after")
+    def _confirm_moves(self) -> StartRequest:
+        if self.confirm and self.mode == "dry_run":
+            raise ValueError("confirm: a dry run moves nothing; there is no plan to approve")
+        return self
 
 
 class StartResponse(BaseModel):
@@ -103,7 +122,8 @@ class StartResponse(BaseModel):
 class JobOut(BaseModel):
     id: str
     mode: str
-    state: Literal["queued", "running", "succeeded", "failed", "cancelled", "interrupted"]
+    state: Literal["queued", "running", "awaiting_approval", "succeeded", "failed", "cancelled",
+                   "interrupted"]
     trigger: str = Field(description='"api", "schedule:<name>" or "drift:<verify job id>"')
     progress: dict[str, Any] = Field(description='{"step", "pose", "n_poses"} of the run')
     result: dict[str, Any] | None
@@ -338,7 +358,8 @@ def create_app(
         """Start a run; 409 when a job already drives the robot (one robot, one job)."""
         body = body or StartRequest()
         try:
-            job_id = jobs.start(body.mode, n_poses=body.n_poses, speed_scale=body.speed_scale)
+            job_id = jobs.start(body.mode, n_poses=body.n_poses, speed_scale=body.speed_scale,
+                                confirm=body.confirm)
         except RobotBusyError as e:
             return JSONResponse({"detail": str(e), "job_id": e.job_id}, status_code=409)
         except NoActiveTransformError as e:
@@ -399,6 +420,49 @@ def create_app(
         if job["state"] not in FINAL_STATES:
             return JSONResponse(public_job(job), status_code=202)
         return public_job(job)
+
+    @secured.post(
+        "/calibrations/{job_id}/approve", response_model=JobOut, tags=["calibrations"],
+        responses={404: {"description": "unknown job"},
+                   409: {"description": "the job is not awaiting approval"}},
+    )
+    def approve_calibration(job_id: str) -> Any:
+        """Approve the plan a job started with ``confirm`` waits with; the arm starts moving."""
+        job = get_job_or_404(job_id)
+        if not jobs.approve(job_id):
+            raise HTTPException(409, f"job {job_id} is {job['state']}, not awaiting approval")
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            job = get_job_or_404(job_id)
+            if job["state"] != "awaiting_approval":
+                break
+            time.sleep(0.02)
+        return public_job(job)
+
+    @app.get("/calibrations/{job_id}/plan", tags=["calibrations"],
+             responses={404: {"description": "unknown job, or no plan shown yet"}})
+    def calibration_plan(job_id: str) -> Any:
+        """The plan document a ``confirm`` job shows for approval (``handeye-plan/1``; save it
+        and run it exactly with ``handeye calibrate --plan-file``)."""
+        get_job_or_404(job_id)
+        shown = jobs.plan(job_id)
+        if shown is None:
+            raise HTTPException(404, f"job {job_id} has shown no plan (start it with "
+                                     "\"confirm\": true)")
+        return shown["plan"]
+
+    @app.get("/calibrations/{job_id}/plan/preview.png", tags=["calibrations"],
+             response_class=FileResponse,
+             responses={200: {"content": {"image/png": {}}},
+                        404: {"description": "unknown job, or no contact sheet"}})
+    def calibration_plan_preview(job_id: str) -> Any:
+        """The contact sheet of the plan: the predicted view at every pose, and the cell."""
+        get_job_or_404(job_id)
+        shown = jobs.plan(job_id)
+        path = Path(shown["preview_path"]) if shown else None
+        if path is None or not path.is_file():
+            raise HTTPException(404, f"job {job_id} has no plan contact sheet")
+        return FileResponse(path, media_type="image/png")
 
     @secured.post(
         "/calibrations/{job_id}/activate", tags=["transform"],

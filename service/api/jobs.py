@@ -97,6 +97,7 @@ class JobManager:
         self._active_id: str | None = None
         self._cancel: dict[str, threading.Event] = {}
         self._threads: dict[str, threading.Thread] = {}
+        self._approvals: dict[str, threading.Event] = {}
         self.changes = 0
 
     # queries ------------------------------------------------------------------
@@ -157,7 +158,7 @@ class JobManager:
 
     def start(
         self, mode: str = "calibrate", n_poses: int | None = None,
-        speed_scale: float | None = None, trigger: str = "api",
+        speed_scale: float | None = None, trigger: str = "api", confirm: bool = False,
     ) -> str:
         """Queue a run and start its worker; the new job's id.
 
@@ -183,6 +184,8 @@ class JobManager:
                 "mode": mode, "n_poses": n_poses, "speed_scale": speed_scale,
                 "out_dir": str(Path(self.config.output.dir) / job_id),
             }
+            if confirm:
+                options["confirm"] = True
             self.store.create_job({
                 "id": job_id, "mode": mode, "state": "queued", "trigger": trigger,
                 "options": options,
@@ -294,10 +297,11 @@ class JobManager:
     def _run(self, job_id: str, options: dict, reference: dict | None,
              cancel: threading.Event) -> tuple[dict, bool]:
         runner = self.runner or _default_runner()
+        extra = {"approve": self._approval_gate(job_id, cancel)} if options.get("confirm") else {}
         run_options = _run_options(
             mode=options["mode"], n_poses=options["n_poses"],
             speed_scale=options["speed_scale"], out_dir=Path(options["out_dir"]),
-            reference=reference,
+            reference=reference, **extra,
         )
         outcome = runner(
             self.config, self.config_text, run_options,
@@ -366,6 +370,64 @@ class JobManager:
         self.store.update_job(verify_id, note=f"{job['note']}; {note}" if job else note)
         self._emit(verify_id, "log", note)
 
+    # the operator's approval of a plan (``"confirm": true``) ------------------------------
+
+    def _approval_gate(self, job_id: str, cancel: threading.Event) -> Callable[..., bool]:
+        """The run's ``approve`` callable for a job started with ``confirm``.
+
+        It publishes the plan (:meth:`plan`), puts the job in state
+        ``awaiting_approval`` and blocks until :meth:`approve` (True), a cancel
+        or ``run.approval_timeout_s`` (False; the run then ends cancelled).
+        """
+
+        def gate(plan_doc: dict, preview_path: Path) -> bool:
+            timeout_s = self.config.run.approval_timeout_s
+            event = threading.Event()
+            with self._lock:
+                self._approvals[job_id] = event
+            self.store.set_meta(_plan_key(job_id), {"plan": jsonable(plan_doc),
+                                                    "preview_path": str(preview_path)})
+            self.store.update_job(job_id, state="awaiting_approval")
+            self._emit(job_id, "awaiting_approval",
+                       f"the plan waits for approval: POST /calibrations/{job_id}/approve "
+                       f"within {timeout_s:g} s (run.approval_timeout_s), or cancel",
+                       {"state": "awaiting_approval", "timeout_s": timeout_s})
+            deadline = time.monotonic() + timeout_s
+            try:
+                while not event.wait(0.05):
+                    if cancel.is_set():
+                        return False
+                    if time.monotonic() >= deadline:
+                        self._emit(job_id, "error", f"the plan was not approved within "
+                                   f"{timeout_s:g} s (run.approval_timeout_s); cancelling")
+                        return False
+                self.store.update_job(job_id, state="running")
+                self._emit(job_id, "log", "plan approved", {"state": "running"})
+                return True
+            finally:
+                with self._lock:
+                    self._approvals.pop(job_id, None)
+
+        return gate
+
+    def approve(self, job_id: str) -> bool:
+        """Approve the plan a job waits with; ``False`` when it is not awaiting approval."""
+        with self._lock:
+            event = self._approvals.get(job_id)
+        if event is None:
+            return False
+        event.set()
+        return True
+
+    def plan(self, job_id: str) -> dict | None:
+        """``{"plan": <plan document>, "preview_path": ...}`` of a job that showed its plan."""
+        return self.store.get_meta(_plan_key(job_id))
+
 
 def is_active_state(state: str) -> bool:
     return state in ACTIVE_STATES
+
+
+
+def _plan_key(job_id: str) -> str:
+    return f"plan:{job_id}"

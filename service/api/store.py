@@ -16,7 +16,8 @@ import threading
 from pathlib import Path
 from typing import Any
 
-ACTIVE_STATES = ("queued", "running")
+ACTIVE_STATES = ("queued", "running", "awaiting_approval")
+_ACTIVE_IN = ", ".join("?" * len(ACTIVE_STATES))
 FINAL_STATES = ("succeeded", "failed", "cancelled", "interrupted")
 
 _SCHEMA = """
@@ -206,12 +207,12 @@ class Store:
         with self._lock:
             ids = [
                 r[0] for r in self._db.execute(
-                    "SELECT id FROM jobs WHERE state IN (?, ?)", ACTIVE_STATES
+                    f"SELECT id FROM jobs WHERE state IN ({_ACTIVE_IN})", ACTIVE_STATES
                 ).fetchall()
             ]
             self._db.execute(
                 "UPDATE jobs SET state = 'interrupted', error = ?, finished_at = ?"
-                " WHERE state IN (?, ?)",
+                f" WHERE state IN ({_ACTIVE_IN})",
                 (reason, now, *ACTIVE_STATES),
             )
         return ids

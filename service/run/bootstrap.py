@@ -160,8 +160,9 @@ class GuessComparison:
     Attributes
     ----------
     camera_deg, camera_mm, target_deg, target_mm : differences.
-    consistent : every difference within the planner's error bounds of the
-        measurement (``BootstrapVerdict.errors``).
+    consistent : every difference within the bounds given (in the run: the larger
+        of the guess's declared error, ``plan.guess_error_*``, and the
+        measurement's own, ``BootstrapVerdict.errors``).
     """
 
     camera_deg: float
@@ -320,7 +321,10 @@ def measure(run) -> tuple[Array, Array, tuple[float, float, float, float]]:
         raise CalibrationError(untrusted_message(verdict, X_guess is not None
                                                  or Y_guess is not None))
     if X_guess is not None and Y_guess is not None:
-        cmp = compare_with_guess(res.X, res.Y, X_guess, Y_guess, verdict.errors)
+        declared = (p.guess_error_camera_deg, p.guess_error_camera_m, p.guess_error_target_deg,
+                    p.guess_error_target_m)
+        bounds = tuple(max(a, b) for a, b in zip(verdict.errors, declared, strict=True))
+        cmp = compare_with_guess(res.X, res.Y, X_guess, Y_guess, bounds)
         run.emit("log", cmp.message(), level="info" if cmp.consistent else "warning",
                  guess_difference={"camera_deg": cmp.camera_deg, "camera_mm": cmp.camera_mm,
                                    "target_deg": cmp.target_deg, "target_mm": cmp.target_mm})

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -30,6 +31,7 @@ from service.run.cell import GuessErrors, envelope_of, intrinsics_of, plan_reque
 from service.run.events import Event, EventSink
 from service.run.motion import HOME_ADVICE, MoveGuard
 from service.run.pipeline import prepare, result_json, solve
+from service.run.planfile import plan_document, plan_estimates, plan_from_document, recheck_plan
 from service.run.safestate import decide_safe_state
 from service.run.simcell import FaultyCamera, SimCellError, SimController
 from solver.detection import detect_target_with_reason
@@ -63,6 +65,8 @@ class RunOptions:
     out_dir: Path | None = None
     reference: dict | None = None
     preview_path: Path | None = None
+    approve: Callable[[dict, Path], bool] | None = None
+    plan_file: dict | None = None
 
 
 @dataclass
@@ -375,6 +379,38 @@ class _Run:
             cv2.imwrite(str(self.options.preview_path), render_preview(plan, req))
         return plan
 
+    def saved_plan(self, doc: dict) -> tuple[Plan, dict]:
+        """Run a saved, re-checked plan exactly: its estimates, its poses; home is captured."""
+        self.set_step("plan", f"running the saved plan of {len(doc['poses'])} poses")
+        self.X_guess, self.Y_guess = plan_estimates(doc, self.config)
+        self.capture("home")
+        return plan_from_document(doc, self.config), doc
+
+    def await_approval(self, plan: Plan, plan_json: dict) -> None:
+        """Show the plan (its document and contact sheet) and wait for the operator's yes.
+
+        The arm is at home. Anything but an approval cancels the run
+        (:class:`RunCancelledError`), the arm staying at home.
+        """
+        import cv2
+
+        from planner.preview import render_preview
+
+        self.set_step("approval", "waiting for the operator to approve the plan")
+        preview = Path(self.options.preview_path or self.out_dir / "plan-preview.png")
+        req = plan_request(self.config, self.X_guess, self.Y_guess, n_poses=len(plan.poses),
+                           q_home=self.q_home, guess_errors=self.guess_errors)
+        cv2.imwrite(str(preview), render_preview(plan, req))
+        self.emit("awaiting_approval", f"the plan of {len(plan.poses)} poses waits for approval "
+                  f"(contact sheet {preview})", preview_path=str(preview),
+                  n_poses=len(plan.poses))
+        approved = self.options.approve(plan_json, preview)
+        self.check_cancel()
+        if not approved:
+            raise RunCancelledError("the plan was not approved; nothing moved after the "
+                                    "bootstrap, the arm is at home")
+        self.emit("step", "plan approved by the operator", step="capture")
+
     def _prepared(self):
         c = self.captured
         return prepare(
@@ -457,11 +493,17 @@ class _Run:
         )
         plan_json = None
         try:
+            saved = None
+            if opts.plan_file is not None:
+                self.step = "plan file"
+                saved = recheck_plan(opts.plan_file, self.config, where="plan file")
             self.connect()
             if opts.mode == "dry_run":
                 return self.dry_run(mcap_path)
             self.go_home()
-            if opts.mode == "verify" and opts.reference:
+            if saved is not None:
+                plan, plan_json = self.saved_plan(opts.plan_file)
+            elif opts.mode == "verify" and opts.reference:
                 x_name, y_name = unknown_names(self.config.setup)
                 X, Y = np.asarray(opts.reference[x_name]), np.asarray(opts.reference[y_name])
                 self.guess_errors = GuessErrors(BOOTSTRAP_FLOOR_DEG, BOOTSTRAP_FLOOR_M,
@@ -470,10 +512,15 @@ class _Run:
                 self.capture("home")
             else:
                 X, Y = self.bootstrap()
-            self.X_guess, self.Y_guess = X, Y
-            n = opts.n_poses or (self.config.api.verify.n_poses if opts.mode == "verify" else None)
-            plan = self.plan(X, Y, n)
-            plan_json = plan.to_json_dict()
+            if saved is None:
+                self.X_guess, self.Y_guess = X, Y
+                n = opts.n_poses or (self.config.api.verify.n_poses if opts.mode == "verify"
+                                     else None)
+                plan = self.plan(X, Y, n)
+                plan_json = plan_document(plan, self.config, X, Y,
+                                          "reference" if opts.reference else "bootstrap")
+            if opts.approve is not None:
+                self.await_approval(plan, plan_json)
             for k, pose in enumerate(plan.poses):
                 self.step = "capture"
                 self.emit("pose", f"pose {k + 1} of {len(plan.poses)}", pose=k + 1,
@@ -492,11 +539,13 @@ class _Run:
             self.emit("result", "accepted" if out["accepted"] else
                       "not accepted: " + "; ".join(out["why"]), accepted=out["accepted"])
             return RunOutcome("succeeded", out, str(mcap_path), None, plan_json)
-        except RunCancelledError:
+        except RunCancelledError as e:
             self._stop_robot()
-            self.emit("error", f"cancelled by the operator during {self.step}; "
-                      f"{len(self.captured.T_base_flange)} frames kept", level="warning")
-            return RunOutcome("cancelled", None, str(mcap_path), "cancelled", plan_json)
+            why = str(e) or f"cancelled by the operator during {self.step}"
+            self.emit("error", f"{why}; {len(self.captured.T_base_flange)} frames kept",
+                      level="warning")
+            return RunOutcome("cancelled", None, str(mcap_path), str(e) or "cancelled",
+                              plan_json)
         except ProtectiveStop as e:
             msg = f"protective stop during {self.step}: {e}; the arm is stopped, clear the " \
                   f"stop on the pendant before the next run"
@@ -543,7 +592,7 @@ class _Run:
             return RunOutcome("succeeded", {"dry_run": True, "checks": checks, "plan": None,
                                             "mcap_path": str(mcap_path)}, str(mcap_path), None)
         plan = self.plan(self.X_guess, self.Y_guess, self.options.n_poses)
-        plan_json = plan.to_json_dict()
+        plan_json = plan_document(plan, self.config, self.X_guess, self.Y_guess, "guess")
         self.emit("result", "dry run complete: nothing moved", checks=checks)
         return RunOutcome("succeeded", {"dry_run": True, "checks": checks, "plan": plan_json,
                                         "mcap_path": str(mcap_path)},

@@ -23,11 +23,13 @@ def test_help_lists_every_command():
         assert cmd in r.stdout
 
 
-def test_plan_json_is_one_object_with_poses_and_predicted_sigma():
+def test_plan_json_is_one_plan_document_with_poses_and_what_it_was_made_for():
     r = run("plan", "--config", str(CONFIGS / "sim.yaml"), "--json")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
-    assert set(out) == {"poses", "predicted_sigma"}
+    assert {"poses", "predicted_sigma", "format", "config_sha256", "robot_model", "setup",
+            "home_joints_rad", "estimates"} <= set(out)
+    assert out["format"] == "handeye-plan/1" and out["estimates"]["source"] == "guess"
     assert len(out["poses"]) == yaml.safe_load((CONFIGS / "sim.yaml").read_text())["plan"][
         "n_poses"]
     for p in out["poses"]:
