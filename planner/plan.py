@@ -28,6 +28,7 @@ from planner.candidates import (
 from planner.kinematics import branch_of, fk, joint_travel_time_s
 from planner.models import URModel
 from planner.ordering import order_tour, plan_window, sequence_joints, travel_time_matrix
+from planner.paths import DEFAULT_STEP_RAD as PATH_STEP_RAD
 from planner.safety import Envelope, check_configuration, check_path
 from planner.selection import (
     SIGMA_KEYS,
@@ -84,7 +85,9 @@ class PlanRequest:
     X_guess_rot_err_deg, X_guess_trans_err_m : how far off ``X_guess`` may be
         (rotation angle, origin offset) while the target must stay in view.
     Y_guess_rot_err_deg, Y_guess_trans_err_m : the same for ``Y_guess``.
-    path_steps : samples per moveJ leg in the path check.
+    path_steps : fewest samples per moveJ leg in the path check; more when a joint
+        turns by more than :data:`planner.paths.DEFAULT_STEP_RAD` between samples (the
+        resolution of the run's own check of every move).
     """
 
     setup: Setup
@@ -248,8 +251,10 @@ def _order_safely(
     def leg(qa: Array, qb: Array) -> str | None:
         key = (qa.tobytes(), qb.tobytes())
         if key not in path_cache:
+            # at least as fine as the run's own check of the move (planner.paths)
+            steps = max(request.path_steps, int(np.ceil(np.max(np.abs(qb - qa)) / PATH_STEP_RAD)))
             path_cache[key] = check_path(
-                request.model, qa, qb, q_home, request.envelope, steps=request.path_steps,
+                request.model, qa, qb, q_home, request.envelope, steps=steps,
                 T_base_camera=T_base_camera, tool_points_flange=tool,
             )
         return path_cache[key]
