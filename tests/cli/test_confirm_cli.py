@@ -136,3 +136,13 @@ def test_a_plan_for_another_arm_model_is_refused(tmp_path, saved):
 def test_a_file_that_is_not_a_plan_is_refused(tmp_path, saved):
     cell, _ = saved
     assert "format: expected 'handeye-plan/1'" in refused(tmp_path, cell, {"poses": []})
+
+
+def test_plan_without_a_guess_points_to_calibrate_confirm(tmp_path):
+    cell = write_cell(tmp_path)
+    doc = yaml.safe_load(cell.read_text())
+    del doc["guess"]
+    cell.write_text(yaml.safe_dump(doc))
+    r = handeye("plan", "--config", str(cell), timeout=60)
+    assert r.returncode == 2
+    assert "guess" in r.stderr and "handeye calibrate --confirm" in r.stderr
