@@ -247,8 +247,9 @@ class _Run:
         """A frame that passed :func:`check_frame`, or None and why (one retry).
 
         Raises CameraError after ``camera.max_bad_frames`` unusable frames in a
-        row (across poses): a camera that stopped delivering new images ends
-        the run before the arm makes its moves for nothing.
+        row (across poses; stale, black, flat, empty — not saturated ones, whose
+        glare depends on the pose): a camera that stopped delivering new
+        images ends the run before the arm makes its moves for nothing.
         """
         for attempt in range(2):
             frame = self.camera.grab()
@@ -257,7 +258,8 @@ class _Run:
                 self.last_frame = frame
                 self.bad_frames = 0
                 return frame, None
-            self.bad_frames += 1
+            if not reason.startswith("frame is saturated"):  # glare depends on the pose
+                self.bad_frames += 1
             limit = self.config.camera.max_bad_frames
             if self.bad_frames >= limit:
                 raise CameraError(

@@ -130,6 +130,16 @@ class SimController:
         self.stop()
 
 
+def _scene_without_target(like: np.ndarray, seed: int) -> np.ndarray:
+    """A frame of a scene with contrast but no target in it (shading and sensor noise)."""
+    h, w = like.shape[:2]
+    ramp = np.linspace(60.0, 160.0, w)[None, :] + np.linspace(0.0, 30.0, h)[:, None]
+    noise = np.random.default_rng(seed % 2**32).normal(0.0, 3.0, (h, w))
+    image = np.clip(ramp + noise, 0, 255).astype(np.uint8)
+    return image.reshape(like.shape) if image.size == like.size else np.broadcast_to(
+        image[..., None], like.shape).copy()
+
+
 class FaultyCamera:
     """Wraps a simulated camera to inject the config's frame faults at given poses.
 
@@ -199,9 +209,11 @@ class FaultyCamera:
         if self.all_black:
             self.last = replace(frame, image=np.zeros_like(frame.image))
             return self.last
-        if self.pending == "black" or self.hide:
-            level = 0 if self.pending == "black" else 100
-            frame = replace(frame, image=np.full_like(frame.image, level))
+        if self.pending == "black":
+            frame = replace(frame, image=np.zeros_like(frame.image))
+            self.pending = None
+        elif self.hide:
+            frame = replace(frame, image=_scene_without_target(frame.image, frame.t_ns))
             self.pending = None
         elif self.pending == "stale" and self.last is not None:
             frame = self.last
