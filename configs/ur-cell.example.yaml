@@ -27,6 +27,7 @@ camera:
   height: 1200
   exposure: null             # driver units; null leaves auto exposure
   flush_frames: 3            # frames discarded before each grab so none is stale
+  max_bad_frames: 3          # stale/black/flat frames in a row that end the run (camera dead)
   intrinsics_file: null      # a YAML with K and dist, or give them here:
   K: [[1650.0, 0.0, 960.0], [0.0, 1650.0, 600.0], [0.0, 0.0, 1.0]]   # EDIT
   dist: [0.0, 0.0, 0.0, 0.0, 0.0]                                      # EDIT (OpenCV order)
@@ -66,7 +67,11 @@ plan:
   distance_band_m: [0.45, 0.9]      # camera to target centre; keep it in focus
   tilt_band_deg: [15.0, 45.0]
   margin_px: 60.0                   # target corners this far inside the image border
-  bootstrap_rotation_deg: 5.0
+  bootstrap_rotation_deg: 5.0       # the bootstrap's small moves at home: rotations about three
+  bootstrap_translation_m: 0.02     # flange axes and translations along two
+  bootstrap_retakes: 2              # a bad frame or a view that does not fit is retaken this often
+  bootstrap_max_rotation_deg_1sigma: 2.0     # the measurement is trusted within these (and the
+  bootstrap_max_translation_mm_1sigma: 20.0  # acceptance reprojection RMS); else the run stops
   # noise the planner weighs stations by (1 sigma; leave out for the planner's
   # defaults 0.2 px, 0.0115 deg, 0.2 mm): corner detection, and the arm's
   # random pose error per axis (repeatability, not absolute accuracy)
@@ -94,6 +99,9 @@ acceptance:                  # a result outside these is reported NOT ACCEPTED (
 
 output:
   dir: /var/lib/handeye/runs
+
+run:
+  approval_timeout_s: 600    # --confirm / "confirm": true: a plan not approved by then cancels
 
 api:
   token: null                # set HANDEYE_TOKEN in the environment instead of writing it here
