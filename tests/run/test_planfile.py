@@ -1,0 +1,93 @@
+"""Specification of the plan document and its re-check against the cell."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner.plan import Plan, PlannedPose
+from service.config import load_config
+from service.run.planfile import (
+    PlanFileError,
+    config_hash,
+    load_plan_file,
+    plan_document,
+    plan_from_document,
+    recheck_plan,
+)
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+@pytest.fixture
+def cell():
+    return load_config(CONFIGS / "sim.yaml")
+
+
+def _doc(cell, deltas_deg) -> dict:
+    home = np.asarray(cell.robot.home_joints_rad)
+    poses = [PlannedPose(joints=home + np.radians(d), T_base_flange=np.eye(4),
+                         predicted_corners_px=np.zeros((4, 2)), distance_m=0.6, tilt_deg=20.0,
+                         margin_px=50.0) for d in deltas_deg]
+    plan = Plan(poses=poses, predicted_sigma=dict.fromkeys(
+        ("rotation_deg_1sigma", "translation_mm_1sigma", "target_rotation_deg_1sigma",
+         "target_translation_mm_1sigma"), 0.1), branch=0, travel_time_s=3.0,
+        candidates_considered=10, candidates_feasible=5)
+    X, Y = cell.guesses()
+    return plan_document(plan, cell, X, Y, "guess")
+
+
+def test_the_hash_ignores_where_logs_go_and_who_may_call_the_api(cell):
+    other = cell.model_copy(deep=True)
+    other.output.dir = "/elsewhere"
+    other.api.token = "t"
+    other.run.approval_timeout_s = 5
+    assert config_hash(other) == config_hash(cell)
+
+
+def test_the_hash_changes_with_what_the_arm_does(cell):
+    other = cell.model_copy(deep=True)
+    other.envelope.box_max_m = [0.5, 0.95, 0.9]
+    assert config_hash(other) != config_hash(cell)
+
+
+def test_a_safe_plan_for_this_cell_passes_and_gives_its_joints(cell):
+    doc = _doc(cell, [[3, -2, 2, 0, 0, 10], [-3, 2, -2, 0, 0, -10]])
+    joints = recheck_plan(doc, cell)
+    assert np.allclose(joints[1], np.asarray(doc["poses"][1]["joints"]))
+
+
+def test_a_changed_home_is_refused(cell):
+    doc = _doc(cell, [[3, -2, 2, 0, 0, 10]])
+    doc["home_joints_rad"][0] += 0.1
+    with pytest.raises(PlanFileError, match=r"plan: home_joints_rad: not the cell's home"):
+        recheck_plan(doc, cell)
+
+
+def test_a_pose_with_no_joints_is_named(cell):
+    doc = _doc(cell, [[3, -2, 2, 0, 0, 10]])
+    doc["poses"][0]["joints"] = [0.0, 1.0]
+    with pytest.raises(PlanFileError, match=r"poses\[0\]\.joints: expected 6 finite angles"):
+        recheck_plan(doc, cell)
+
+
+def test_missing_estimates_are_named(cell):
+    doc = _doc(cell, [[3, -2, 2, 0, 0, 10]])
+    del doc["estimates"]["T_base_camera"]
+    with pytest.raises(PlanFileError, match=r"estimates.T_base_camera: expected a 4x4 pose"):
+        recheck_plan(doc, cell)
+
+
+def test_the_document_round_trips_to_a_plan_with_the_same_joints(cell):
+    doc = _doc(cell, [[3, -2, 2, 0, 0, 10], [-3, 2, -2, 0, 0, -10]])
+    plan = plan_from_document(doc, cell)
+    assert [p.joints.tolist() for p in plan.poses] == [p["joints"] for p in doc["poses"]]
+
+
+def test_a_file_that_is_not_json_is_named(tmp_path):
+    bad = tmp_path / "plan.json"
+    bad.write_text("{not json")
+    with pytest.raises(PlanFileError, match=r"plan.json: not valid JSON"):
+        load_plan_file(bad)
