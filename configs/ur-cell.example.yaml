@@ -42,6 +42,7 @@ camera:
   # gain_db: 0.0             # null keeps the camera's
   # trigger: software        # software: one exposure per grab after the arm settled | off
   # frame_timeout_s: 2.0
+  max_bad_frames: 3          # stale/black/flat frames in a row that end the run (camera dead)
   # EDIT: the lens calibration (handeye intrinsics makes one), either as a file (instead of K,
   # dist, distortion_model):
   #   intrinsics_file: camera_info.yaml   # ROS camera_info YAML (camera_calibration's ost.yaml),
@@ -64,7 +65,10 @@ target:
 # measure and eye), for eye_to_hand T_base_camera and T_flange_target, for eye_in_hand
 # T_flange_camera and T_base_target. Each is a 4x4 (rotation orthonormal to 0.02, it is made
 # exact) or a UR pose [x, y, z, rx, ry, rz] (metres, rotation vector in radians, as PolyScope's
-# p[...] but in metres). Without them handeye finds them itself at the start of the run.
+# p[...] but in metres). Without them the run measures both unknowns itself from small moves
+# at home (the bootstrap) and plans from that measurement; a guess serves the safety checks of
+# those first small moves and `handeye plan`, and one that disagrees with the measurement is
+# reported and not used.
 guess:
   T_base_camera: [[-1.0, 0.0, 0.0, -0.1], [0.0, 0.17, -0.985, 1.15], [0.0, -0.985, -0.17, 0.55], [0.0, 0.0, 0.0, 1.0]]
   T_flange_target: [-0.105, 0.06, 0.0, 3.14159, 0.0, 0.0]   # the UR pose form of a 4x4
@@ -90,7 +94,11 @@ plan:
   distance_band_m: [0.45, 0.9]      # EDIT: [near, far] camera to target centre, where the lens is in focus
   tilt_band_deg: [15.0, 45.0]
   margin_px: 60.0                   # target corners this far inside the image border
-  bootstrap_rotation_deg: 5.0
+  bootstrap_rotation_deg: 5.0       # the bootstrap's small moves at home: rotations about three
+  bootstrap_translation_m: 0.02     # flange axes and translations along two
+  bootstrap_retakes: 2              # a bad frame or a view that does not fit is retaken this often
+  bootstrap_max_rotation_deg_1sigma: 2.0     # the measurement is trusted within these (and the
+  bootstrap_max_translation_mm_1sigma: 20.0  # acceptance reprojection RMS); else the run stops
   # noise the planner weighs stations by (1 sigma; leave out for the planner's
   # defaults 0.2 px, 0.0115 deg, 0.2 mm): corner detection, and the arm's
   # random pose error per axis (repeatability, not absolute accuracy)
@@ -120,6 +128,9 @@ output:
   # EDIT: a folder the user running handeye can write (/var/lib/... needs a service account that
   # owns it; `runs` for a first try); checked before anything connects
   dir: /var/lib/handeye/runs
+
+run:
+  approval_timeout_s: 600    # --confirm / "confirm": true: a plan not approved by then cancels
 
 api:
   token: null                # or HANDEYE_TOKEN; null: generated at the first start, stored

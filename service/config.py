@@ -156,6 +156,7 @@ class CameraConfig(_Strict):
     # length from the optical centre backwards along the optical axis
     body_radius_m: float = Field(0.045, gt=0, le=0.5)
     body_length_m: float = Field(0.1, ge=0, le=1.0)
+    max_bad_frames: int = Field(3, ge=1, le=100)  # unusable (stale/black) frames in a row: abort
 
     @field_validator("K")
     @classmethod
@@ -229,6 +230,10 @@ class PlanConfig(_Strict):
     tilt_band_deg: tuple[float, float] = (15.0, 45.0)
     margin_px: float = Field(40.0, ge=0)
     bootstrap_rotation_deg: float = Field(6.0, gt=0, le=30)
+    bootstrap_translation_m: float = Field(0.02, ge=0, le=0.1)
+    bootstrap_retakes: int = Field(2, ge=0, le=10)
+    bootstrap_max_rotation_deg_1sigma: float = Field(2.0, gt=0, le=10)
+    bootstrap_max_translation_mm_1sigma: float = Field(20.0, gt=0, le=100)
     seed: int = 0
     guess_error_camera_deg: float = Field(5.0, ge=0, le=30)
     guess_error_camera_m: float = Field(0.05, ge=0, le=0.5)
@@ -237,6 +242,12 @@ class PlanConfig(_Strict):
     pixel_noise_px: float | None = Field(None, gt=0, le=10)
     robot_rotation_noise_deg: float | None = Field(None, ge=0, le=1)
     robot_translation_noise_mm: float | None = Field(None, ge=0, le=10)
+
+
+class RunConfig(_Strict):
+    """The operator in the loop."""
+
+    approval_timeout_s: float = Field(600.0, gt=0, le=86400)  # a plan not approved by then cancels
 
 
 class SolveConfig(_Strict):
@@ -373,6 +384,10 @@ class SimFaultsConfig(_Strict):
     black_frame_at_poses: list[int] = []
     stale_frame_at_poses: list[int] = []
     target_hidden_at_poses: list[int] = []
+    camera_frozen_from_pose: int | None = Field(None, ge=1)  # every grab from then: the last frame
+    camera_black_from_pose: int | None = Field(None, ge=1)  # every grab from then: a black frame
+    black_frames_at_bootstrap: list[int] = []  # stations (0 = home): black at the first capture
+    lagging_frame_at_bootstrap: list[int] = []  # stations: the previous station's view, once
 
 
 class SimConfig(_Strict):
@@ -381,6 +396,7 @@ class SimConfig(_Strict):
     reported_error: Literal["none", "realistic"] = "realistic"
     render: RenderConfig = RenderConfig()
     faults: SimFaultsConfig = SimFaultsConfig()
+    start_joints_rad: Vec6 | None = None  # where the simulated arm stands at start (default: home)
     truth: dict[str, Matrix4]
 
     @field_validator("truth", mode="before")
@@ -396,13 +412,14 @@ class CellConfig(_Strict):
     robot: RobotConfig
     camera: CameraConfig
     target: TargetConfig
-    guess: dict[str, Matrix4 | Vec6]
+    guess: dict[str, Matrix4 | Vec6] = {}
     envelope: EnvelopeConfig
     plan: PlanConfig = PlanConfig()
     solve: SolveConfig = SolveConfig()
     acceptance: AcceptanceConfig = AcceptanceConfig()
     output: OutputConfig = OutputConfig()
     api: ApiConfig = ApiConfig()
+    run: RunConfig = RunConfig()
     sim: SimConfig | None = None
 
     @field_validator("guess", mode="before")
@@ -410,10 +427,18 @@ class CellConfig(_Strict):
     def _guess_poses(cls, v: object) -> object:
         return _check_pose_mapping(v, GUESS_ORTHONORMAL_TOL, ur_pose=True)
 
-    def guesses(self) -> tuple[np.ndarray, np.ndarray]:
-        """Rough ``X`` and ``Y`` (4x4, rotation made exactly orthonormal)."""
+    def guesses(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Rough ``X`` and ``Y`` (4x4, rotation made exactly orthonormal); None when not given.
+
+        Every guess is optional: the run measures both unknowns itself (the
+        bootstrap); a guess serves the first small moves' safety checks and
+        ``handeye plan``.
+        """
         out = []
         for name in unknown_names(self.setup):
+            if name not in self.guess:
+                out.append(None)
+                continue
             a = np.asarray(self.guess[name], dtype=float)
             if a.shape == (6,):
                 out.append(pose_to_transform(a))
@@ -493,10 +518,11 @@ def parse_config(
     except ValidationError as e:
         raise ConfigError(_validation_message(e, source)) from None
     x_name, y_name = unknown_names(cfg.setup)
+    for key in cfg.guess:
+        if key not in (x_name, y_name):
+            raise ConfigError(f"{source}: guess.{key}: not an unknown of setup {cfg.setup} "
+                              f"(expected {x_name} and/or {y_name})")
     for name in (x_name, y_name):
-        if name not in cfg.guess:
-            raise ConfigError(f"{source}: guess.{name}: required for setup {cfg.setup}; "
-                              f"{CONVENTIONS_HINT}")
         if cfg.sim is not None and name not in cfg.sim.truth:
             raise ConfigError(f"{source}: sim.truth.{name}: required for setup {cfg.setup}")
     try:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -18,7 +19,7 @@ from typing import Literal
 
 import numpy as np
 
-from planner.kinematics import fk, fk_frames, ik_nearest
+from planner.kinematics import fk, fk_frames
 from planner.models import get_model
 from planner.plan import Plan, PlanningError, plan_poses
 from planner.safety import check_configuration
@@ -28,12 +29,21 @@ from service.formats import ros_frames_from_config, transform_formats
 from service.log.recording import FrameReprojection, RunRecorder
 from service.robot.base import ProtectiveStop, Robot, RobotError
 from service.run.acceptance import judge as judge_acceptance
-from service.run.cell import GuessErrors, envelope_of, intrinsics_of, plan_request, solve_options
+from service.run.cell import (
+    GuessErrors,
+    envelope_of,
+    intrinsics_of,
+    plan_request,
+    solve_options,
+    tool_body_sizes,
+)
 from service.run.events import Event, EventSink
 from service.run.liveframes import LIVE_PERIOD_S, FrameSink, LiveFrame, annotated_jpeg
+from service.run.motion import HOME_ADVICE, MoveGuard
 from service.run.pipeline import prepare, result_json, solve
+from service.run.planfile import plan_document, plan_estimates, plan_from_document, recheck_plan
+from service.run.safestate import decide_safe_state
 from service.run.simcell import FaultyCamera, SimCellError, SimController
-from solver.calibrate import SolveOptions
 from solver.detection import detect_target_with_reason
 from solver.problem import CalibrationError, Detection, mount_motion, unknown_names
 from solver.projection import project_points
@@ -42,8 +52,6 @@ from solver.targets import target_points
 from solver.transforms import (
     Array,
     invert_transform,
-    make_transform,
-    rotvec_to_matrix,
     transform_error,
 )
 
@@ -70,6 +78,8 @@ class RunOptions:
     reference: dict | None = None
     preview_path: Path | None = None
     on_frame: FrameSink | None = None
+    approve: Callable[[dict, Path], bool] | None = None
+    plan_file: dict | None = None
 
 
 @dataclass
@@ -102,7 +112,8 @@ def _make_robot(config: CellConfig, sim: SimController | None) -> Robot:
     if r.driver == "simulated":
         from service.robot.simulated import SimulatedRobot
 
-        return SimulatedRobot(model_name=r.model, q_start=np.asarray(r.home_joints_rad))
+        start = config.sim.start_joints_rad if config.sim is not None else None
+        return SimulatedRobot(model_name=r.model, q_start=np.asarray(start or r.home_joints_rad))
     from service.robot.ur import SafetyLimits, URRobot
 
     limits = SafetyLimits(
@@ -175,6 +186,7 @@ class _Run:
         self.camera: Camera | None = None
         self.sim: SimController | None = None
         self.last_frame: Frame | None = None
+        self.bad_frames = 0
         self.step = "start"
         self.X_guess, self.Y_guess = config.guesses()
         self.guess_errors: GuessErrors | None = None
@@ -209,18 +221,27 @@ class _Run:
         return self.X_guess if self.config.setup == "eye_to_hand" else None
 
     def _target_points_base(self, q: Array) -> Array | None:
-        if self.config.setup != "eye_to_hand":
+        if self.config.setup != "eye_to_hand" or self.Y_guess is None:
             return None
         _, pts = target_points(self.spec)
         T = fk(self.model, q) @ self.Y_guess
         return pts @ T[:3, :3].T + T[:3, 3]
 
+    def path_check(self, q: Array, q_from: Array | None = None):
+        """The check of the moveJ path from ``q_from`` (default: where the arm stands) to ``q``."""
+        guard = MoveGuard(self.config.setup, self.model, self.q_home, self.envelope, self.spec,
+                          self.X_guess, self.Y_guess,
+                          tool_bodies=tool_body_sizes(self.config))
+        start = self.robot.joints() if q_from is None else q_from
+        return guard.check(np.asarray(start, dtype=float), np.asarray(q, dtype=float))
+
     def move(self, q: Array, label: str) -> None:
-        """A safety-checked, cancellable blocking move."""
+        """A safety-checked (the whole moveJ path), cancellable blocking move."""
         self.check_cancel()
-        reason = self._static_check(q)
-        if reason:
-            raise RobotError(f"refusing to move to {label}: {reason}")
+        verdict = self.path_check(q)
+        if not verdict.safe:
+            advice = f"; {HOME_ADVICE}" if label == "home" else ""
+            raise RobotError(f"refusing to move to {label}: {verdict.reason}{advice}")
         done = threading.Event()
 
         def watch() -> None:
@@ -267,12 +288,29 @@ class _Run:
 
     # --- capture ------------------------------------------------------------
     def grab_checked(self) -> tuple[Frame | None, str | None]:
+        """A frame that passed :func:`check_frame`, or None and why (one retry).
+
+        Raises CameraError after ``camera.max_bad_frames`` unusable frames in a
+        row (across poses; stale, black, flat, empty — not saturated ones, whose
+        glare depends on the pose): a camera that stopped delivering new
+        images ends the run before the arm makes its moves for nothing.
+        """
         for attempt in range(2):
             frame = self.camera.grab()
             reason = check_frame(frame, self.last_frame)
             if reason is None:
                 self.last_frame = frame
+                self.bad_frames = 0
                 return frame, None
+            if not reason.startswith("frame is saturated"):  # glare depends on the pose
+                self.bad_frames += 1
+            limit = self.config.camera.max_bad_frames
+            if self.bad_frames >= limit:
+                raise CameraError(
+                    f"{self.bad_frames} unusable frames in a row (camera.max_bad_frames "
+                    f"{limit}; last: {reason}): the camera has stopped delivering new images; "
+                    "check its cable, trigger and exposure"
+                )
             self.emit("log", f"camera: {reason}" + (", retrying" if attempt == 0 else ""),
                       level="warning")
         return None, reason
@@ -340,9 +378,13 @@ class _Run:
                              f"protective stop {st.protective_stop}, e-stop {st.emergency_stop}")
         self.camera = _make_camera(cfg, self.sim, self.robot)
         f = cfg.sim.faults if cfg.sim is not None else None
-        if f and (f.black_frame_at_poses or f.stale_frame_at_poses or f.target_hidden_at_poses):
+        if f and (f.black_frame_at_poses or f.stale_frame_at_poses or f.target_hidden_at_poses
+                  or f.camera_frozen_from_pose or f.camera_black_from_pose
+                  or f.black_frames_at_bootstrap or f.lagging_frame_at_bootstrap):
             self.camera = FaultyCamera(self.camera, f.black_frame_at_poses,
-                                       f.stale_frame_at_poses, f.target_hidden_at_poses)
+                                       f.stale_frame_at_poses, f.target_hidden_at_poses,
+                                       f.camera_frozen_from_pose, f.camera_black_from_pose,
+                                       f.black_frames_at_bootstrap, f.lagging_frame_at_bootstrap)
 
     def inject_motion_fault(self, pose: int) -> None:
         f = self.config.sim.faults if self.config.sim is not None else None
@@ -359,47 +401,13 @@ class _Run:
             self.move(self.q_home, "home")
 
     def bootstrap(self) -> tuple[Array, Array]:
-        self.set_step("bootstrap", "bootstrap: a few small rotations at home")
-        T_home = fk(self.model, self.q_home)
-        angle = np.radians(self.config.plan.bootstrap_rotation_deg)
-        rots = [[angle, 0, 0], [-angle, 0, 0], [0, angle, 0], [0, -angle, 0], [0, 0, 2 * angle]]
-        poses = [("home", self.q_home)]
-        for k, rv in enumerate(rots):
-            q = ik_nearest(self.model, T_home @ make_transform(rotvec_to_matrix(rv), np.zeros(3)),
-                           self.q_home)
-            if q is not None and self._static_check(q) is None:
-                poses.append((f"bootstrap {k + 1}", q))
-        for label, q in poses:
-            self.move(q, label)
-            self.capture(label)
-        det0 = self.captured.detections[0][0]
-        if det0 is None:
-            raise CalibrationError(
-                "the target is not visible from the home pose: check the home joints, the "
-                "target mounting and the camera (see the MCAP log for the frame)"
-            )
-        try:
-            res = solve(self._prepared(), SolveOptions(model_robot_noise=False))
-            X, Y = res.X, res.Y
-            dr, dt = transform_error(X, self.X_guess)
-            self.emit("residuals", f"bootstrap estimate differs from the guess by {dt:.1f} mm, "
-                      f"{dr:.2f} deg", rotation_deg=dr, translation_mm=dt)
-            if dt > 200 or dr > 20:
-                self.emit("log", "bootstrap estimate is far from the guess; planning from the "
-                          "guess instead", level="warning")
-                return self.X_guess, self.Y_guess
-            u = res.uncertainty
-            self.guess_errors = GuessErrors(
-                camera_deg=max(BOOTSTRAP_FLOOR_DEG, 5 * u.rotation_deg_1sigma),
-                camera_m=max(BOOTSTRAP_FLOOR_M, 5e-3 * u.translation_mm_1sigma),
-                target_deg=max(BOOTSTRAP_FLOOR_DEG, 5 * u.rotation_deg_1sigma_target),
-                target_m=max(BOOTSTRAP_FLOOR_M, 5e-3 * u.translation_mm_1sigma_target),
-            )
-            return X, Y
-        except CalibrationError as e:
-            self.emit("log", f"bootstrap solve failed ({e}); planning from the guess",
-                      level="warning")
-            return self.X_guess, self.Y_guess
+        """Measure ``X`` and ``Y`` from small motions at home (:mod:`service.run.bootstrap`)."""
+        from service.run.bootstrap import measure
+
+        self.set_step("bootstrap", "bootstrap: small rotations and translations at home")
+        X, Y, errors = measure(self)
+        self.guess_errors = GuessErrors(*errors)
+        return X, Y
 
     def plan(self, X: Array, Y: Array, n_poses: int | None) -> Plan:
         self.set_step("plan", "planning calibration poses")
@@ -420,6 +428,38 @@ class _Run:
 
             cv2.imwrite(str(self.options.preview_path), render_preview(plan, req))
         return plan
+
+    def saved_plan(self, doc: dict) -> tuple[Plan, dict]:
+        """Run a saved, re-checked plan exactly: its estimates, its poses; home is captured."""
+        self.set_step("plan", f"running the saved plan of {len(doc['poses'])} poses")
+        self.X_guess, self.Y_guess = plan_estimates(doc, self.config)
+        self.capture("home")
+        return plan_from_document(doc, self.config), doc
+
+    def await_approval(self, plan: Plan, plan_json: dict) -> None:
+        """Show the plan (its document and contact sheet) and wait for the operator's yes.
+
+        The arm is at home. Anything but an approval cancels the run
+        (:class:`RunCancelledError`), the arm staying at home.
+        """
+        import cv2
+
+        from planner.preview import render_preview
+
+        self.set_step("approval", "waiting for the operator to approve the plan")
+        preview = Path(self.options.preview_path or self.out_dir / "plan-preview.png")
+        req = plan_request(self.config, self.X_guess, self.Y_guess, n_poses=len(plan.poses),
+                           q_home=self.q_home, guess_errors=self.guess_errors)
+        cv2.imwrite(str(preview), render_preview(plan, req))
+        self.emit("awaiting_approval", f"the plan of {len(plan.poses)} poses waits for approval "
+                  f"(contact sheet {preview})", preview_path=str(preview),
+                  n_poses=len(plan.poses))
+        approved = self.options.approve(plan_json, preview)
+        self.check_cancel()
+        if not approved:
+            raise RunCancelledError("the plan was not approved; nothing moved after the "
+                                    "bootstrap, the arm is at home")
+        self.emit("step", "plan approved by the operator", step="capture")
 
     def _prepared(self):
         c = self.captured
@@ -528,11 +568,17 @@ class _Run:
         plan_json = None
         self._start_live_view()
         try:
+            saved = None
+            if opts.plan_file is not None:
+                self.step = "plan file"
+                saved = recheck_plan(opts.plan_file, self.config, where="plan file")
             self.connect()
             if opts.mode == "dry_run":
                 return self.dry_run(mcap_path)
             self.go_home()
-            if opts.mode == "verify" and opts.reference:
+            if saved is not None:
+                plan, plan_json = self.saved_plan(opts.plan_file)
+            elif opts.mode == "verify" and opts.reference:
                 x_name, y_name = unknown_names(self.config.setup)
                 X, Y = np.asarray(opts.reference[x_name]), np.asarray(opts.reference[y_name])
                 self.guess_errors = GuessErrors(BOOTSTRAP_FLOOR_DEG, BOOTSTRAP_FLOOR_M,
@@ -541,10 +587,15 @@ class _Run:
                 self.capture("home")
             else:
                 X, Y = self.bootstrap()
-            self.X_guess, self.Y_guess = X, Y
-            n = opts.n_poses or (self.config.api.verify.n_poses if opts.mode == "verify" else None)
-            plan = self.plan(X, Y, n)
-            plan_json = plan.to_json_dict()
+            if saved is None:
+                self.X_guess, self.Y_guess = X, Y
+                n = opts.n_poses or (self.config.api.verify.n_poses if opts.mode == "verify"
+                                     else None)
+                plan = self.plan(X, Y, n)
+                plan_json = plan_document(plan, self.config, X, Y,
+                                          "reference" if opts.reference else "bootstrap")
+            if opts.approve is not None:
+                self.await_approval(plan, plan_json)
             for k, pose in enumerate(plan.poses):
                 self.step = "capture"
                 self.emit("pose", f"pose {k + 1} of {len(plan.poses)}", pose=k + 1,
@@ -563,25 +614,30 @@ class _Run:
             self.emit("result", "accepted" if out["accepted"] else
                       "not accepted: " + "; ".join(out["why"]), accepted=out["accepted"])
             return RunOutcome("succeeded", out, str(mcap_path), None, plan_json)
-        except RunCancelledError:
+        except RunCancelledError as e:
             self._stop_robot()
-            self.emit("error", f"cancelled by the operator during {self.step}; "
-                      f"{len(self.captured.T_base_flange)} frames kept", level="warning")
-            return RunOutcome("cancelled", None, str(mcap_path), "cancelled", plan_json)
+            why = str(e) or f"cancelled by the operator during {self.step}"
+            self.emit("error", f"{why}; {len(self.captured.T_base_flange)} frames kept",
+                      level="warning")
+            return RunOutcome("cancelled", None, str(mcap_path), str(e) or "cancelled",
+                              plan_json)
         except ProtectiveStop as e:
             msg = f"protective stop during {self.step}: {e}; the arm is stopped, clear the " \
                   f"stop on the pendant before the next run"
             return self._fail(msg, mcap_path, plan_json, "fault")
         except (RobotError, CameraError, CalibrationError, SimCellError) as e:
             self._stop_robot()
-            return self._fail(f"{self.step}: {e}", mcap_path, plan_json, "fault")
+            msg = f"{self.step}: {e}"
+            return self._fail(f"{msg}; {self.end_in_safe_state()}", mcap_path, plan_json, "fault")
         except (PlanningError, ValueError) as e:
             self._stop_robot()
-            return self._fail(f"{self.step}: {e}", mcap_path, plan_json, "input")
+            msg = f"{self.step}: {e}"
+            return self._fail(f"{msg}; {self.end_in_safe_state()}", mcap_path, plan_json, "input")
         except Exception as e:  # noqa: BLE001 - a run must end with a state, whatever broke
             self._stop_robot()
-            return self._fail(f"{self.step}: unexpected {type(e).__name__}: {e}", mcap_path,
-                              plan_json, "internal")
+            msg = f"{self.step}: unexpected {type(e).__name__}: {e}"
+            return self._fail(f"{msg}; {self.end_in_safe_state()}", mcap_path, plan_json,
+                              "internal")
         finally:
             self._close()
 
@@ -595,6 +651,11 @@ class _Run:
             checks["at_home"] = False
             self.emit("log", "the arm is not at the home pose; the run would move it home first",
                       level="warning")
+            verdict = self.path_check(self.q_home)
+            checks["path_home_safe"] = verdict.safe
+            if not verdict.safe:
+                self.emit("log", f"the path home is not safe: {verdict.reason}; {HOME_ADVICE}",
+                          level="warning")
         else:
             checks["at_home"] = True
             self.capture("home")
@@ -603,8 +664,14 @@ class _Run:
         checks["home_inside_envelope"] = reason is None
         if reason:
             raise RobotError(f"the home pose violates the envelope: {reason}")
+        if self.X_guess is None or self.Y_guess is None:
+            self.emit("log", "no guess in the config: the plan is made after the bootstrap "
+                      "measures the camera; review it with `handeye calibrate --confirm`")
+            self.emit("result", "dry run complete: nothing moved", checks=checks)
+            return RunOutcome("succeeded", {"dry_run": True, "checks": checks, "plan": None,
+                                            "mcap_path": str(mcap_path)}, str(mcap_path), None)
         plan = self.plan(self.X_guess, self.Y_guess, self.options.n_poses)
-        plan_json = plan.to_json_dict()
+        plan_json = plan_document(plan, self.config, self.X_guess, self.Y_guess, "guess")
         self.emit("result", "dry run complete: nothing moved", checks=checks)
         return RunOutcome("succeeded", {"dry_run": True, "checks": checks, "plan": plan_json,
                                         "mcap_path": str(mcap_path)},
@@ -614,6 +681,33 @@ class _Run:
               failure: Literal["input", "fault", "internal"] = "internal") -> RunOutcome:
         self.emit("error", msg, level="error")
         return RunOutcome("failed", None, str(mcap_path), msg, plan_json, failure)
+
+    def end_in_safe_state(self) -> str:
+        """After a failure: return home when that path is safe, else stay stopped.
+
+        See :mod:`service.run.safestate`; returns the one-line outcome, also
+        emitted as a ``safe_state`` event with the joints the arm ends at.
+        """
+        if self.robot is None or self.options.mode == "dry_run":
+            return "the arm was not moved"
+        state = q = verdict = None
+        with contextlib.suppress(Exception):
+            state = self.robot.state()
+            q = np.asarray(self.robot.joints(), dtype=float)
+            verdict = self.path_check(self.q_home, q_from=q)
+        decision = decide_safe_state(state, q, self.q_home, verdict)
+        why = decision.why
+        if decision.action == "return_home":
+            try:
+                self.move(self.q_home, "home")
+            except (RobotError, RunCancelledError) as e:
+                self._stop_robot()
+                why = f"the arm is stopped where it is (the return home failed: {e or 'cancelled'})"
+        end_q = None
+        with contextlib.suppress(Exception):
+            end_q = [float(v) for v in self.robot.joints()]
+        self.emit("safe_state", why, level="warning", action=decision.action, joints=end_q)
+        return why
 
     def _stop_robot(self) -> None:
         if self.robot is not None:

@@ -94,7 +94,8 @@ class SimController:
                     f"simulated controller exited at start-up (code {self.proc.returncode})"
                 )
             if all(_port_open(self.host, p) for p in (*UR_PORTS, CONTROL_PORT)):
-                self.request({"cmd": "set_joints", "q": list(self.config.robot.home_joints_rad)})
+                start = sim.start_joints_rad or self.config.robot.home_joints_rad
+                self.request({"cmd": "set_joints", "q": list(start)})
                 return self
             time.sleep(0.1)
         self.stop()
@@ -129,34 +130,90 @@ class SimController:
         self.stop()
 
 
+def _scene_without_target(like: np.ndarray, seed: int) -> np.ndarray:
+    """A frame of a scene with contrast but no target in it (shading and sensor noise)."""
+    h, w = like.shape[:2]
+    ramp = np.linspace(60.0, 160.0, w)[None, :] + np.linspace(0.0, 30.0, h)[:, None]
+    noise = np.random.default_rng(seed % 2**32).normal(0.0, 3.0, (h, w))
+    image = np.clip(ramp + noise, 0, 255).astype(np.uint8)
+    return image.reshape(like.shape) if image.size == like.size else np.broadcast_to(
+        image[..., None], like.shape).copy()
+
+
 class FaultyCamera:
     """Wraps a simulated camera to inject the config's frame faults at given poses.
 
     ``arm(label)`` is called before each capture; a black or stale frame is
     served once (the sequencer's retry then gets a good one), a hidden target
-    on every grab at that pose (as if it were out of view).
+    on every grab at that pose (as if it were out of view). From pose
+    ``frozen_from`` on the camera is frozen (every grab returns the last
+    frame again, as a camera that stopped delivering new images), from
+    ``black_from`` on every frame is black.
+
+    At the bootstrap stations (0 = home, k = ``bootstrap k``), the first
+    capture at a station in ``bootstrap_black`` gets only black frames, and
+    the first at a station in ``bootstrap_lagging`` a new exposure of the
+    previous station's view (a frame taken before the arm had arrived: it
+    passes the frame check and shows the target, at the wrong pose).
     """
 
-    def __init__(self, camera, black: list[int], stale: list[int], hidden: list[int]):
+    def __init__(self, camera, black: list[int], stale: list[int], hidden: list[int],
+                 frozen_from: int | None = None, black_from: int | None = None,
+                 bootstrap_black: list[int] = (), bootstrap_lagging: list[int] = ()):
         self.camera = camera
+        self.bootstrap_black, self.bootstrap_lagging = set(bootstrap_black), set(bootstrap_lagging)
+        self.seen: set[str] = set()
+        self.station_fault: str | None = None
+        self.previous_view = None
         self.intrinsics = camera.intrinsics
         self.black, self.stale, self.hidden = set(black), set(stale), set(hidden)
+        self.frozen_from, self.black_from = frozen_from, black_from
         self.pending: str | None = None
         self.hide = False
+        self.frozen = False
+        self.all_black = False
         self.last = None
 
     def arm(self, label: str) -> None:
+        station = 0 if label == "home" else (
+            int(label.split()[-1]) if label.startswith("bootstrap ") else None)
+        self.station_fault = None
+        if station is not None and label not in self.seen:
+            self.seen.add(label)
+            self.station_fault = ("black" if station in self.bootstrap_black else
+                                  "lagging" if station in self.bootstrap_lagging else None)
+        if self.last is not None:
+            self.previous_view = self.last
         k = int(label.split()[-1]) if label.startswith("pose ") else None
         self.pending = "black" if k in self.black else "stale" if k in self.stale else None
         self.hide = k in self.hidden
+        if k is not None and self.frozen_from is not None and k >= self.frozen_from:
+            self.frozen = True
+        if k is not None and self.black_from is not None and k >= self.black_from:
+            self.all_black = True
 
     def grab(self):
         from dataclasses import replace
 
+        if self.frozen and self.last is not None:
+            return self.last
         frame = self.camera.grab()
-        if self.pending == "black" or self.hide:
-            level = 0 if self.pending == "black" else 100
-            frame = replace(frame, image=np.full_like(frame.image, level))
+        if self.station_fault == "black":
+            return replace(frame, image=np.zeros_like(frame.image))
+        if self.station_fault == "lagging" and self.previous_view is not None:
+            old = self.previous_view.image.astype(np.int16)
+            noise = np.random.default_rng(frame.t_ns % 2**32).integers(-2, 3, old.shape)
+            image = np.clip(old + noise, 0, 255).astype(np.uint8)
+            self.last = replace(frame, image=image)
+            return self.last
+        if self.all_black:
+            self.last = replace(frame, image=np.zeros_like(frame.image))
+            return self.last
+        if self.pending == "black":
+            frame = replace(frame, image=np.zeros_like(frame.image))
+            self.pending = None
+        elif self.hide:
+            frame = replace(frame, image=_scene_without_target(frame.image, frame.t_ns))
             self.pending = None
         elif self.pending == "stale" and self.last is not None:
             frame = self.last
