@@ -62,9 +62,7 @@ def dashboard_run(tmp_path_factory):
         _wait(lambda: "service" in driver.find_element(By.ID, "st-service").text
               and "…" not in driver.find_element(By.ID, "st-service").text, 20, "the status")
         seen["status_on_load"] = driver.find_element(By.ID, "st-service").text
-        confirm = driver.find_element(By.ID, "opt-confirm")
-        if confirm.is_selected():
-            confirm.click()  # this run is approved up front; the approval test reviews the plan
+        seen["confirm_default"] = driver.find_element(By.ID, "opt-confirm").is_selected()
         driver.find_element(By.ID, "btn-calibrate").click()
 
         def alert():
@@ -77,6 +75,15 @@ def dashboard_run(tmp_path_factory):
         seen["prompt_text"] = prompt.text
         prompt.send_keys(TOKEN)
         prompt.accept()
+        approve = driver.find_element(By.ID, "btn-approve")
+        _wait(approve.is_displayed, RUN_TIMEOUT_S, "the approve button")
+        seen["poses_before_approval"] = driver.find_element(By.ID, "pr-pose").text
+        plan_loaded = ("const i = document.getElementById('plan-preview');"
+                       "return i.complete && i.naturalWidth > 0")
+        seen["plan_preview_loaded"] = _wait(lambda: driver.execute_script(plan_loaded), 20,
+                                            "the contact sheet")
+        seen["approval_shot"] = screenshot(driver, "dashboard-approval")
+        approve.click()
         deadline = time.monotonic() + RUN_TIMEOUT_S
         shot_taken = False
         while time.monotonic() < deadline:
@@ -109,8 +116,7 @@ def dashboard_run(tmp_path_factory):
         seen["history"] = [r.text for r in driver.find_elements(
             By.CSS_SELECTOR, "#history-table tbody tr")]
         seen["events"] = driver.find_element(By.ID, "events").text
-        seen["unloaded_images"] = [i for i in all_images_loaded(driver)
-                                   if not i.startswith("plan-preview")]
+        seen["unloaded_images"] = all_images_loaded(driver)
         seen["console_errors"] = console_errors(driver)
         seen["result_shot"] = screenshot(driver, "dashboard-result")
         job_id = driver.execute_script(
@@ -130,6 +136,12 @@ def test_the_dashboard_loads_with_the_cell_status(dashboard_run):
 def test_calibrate_asks_for_the_token_once_and_starts_a_run(dashboard_run):
     assert "token" in dashboard_run["prompt_text"]
     assert dashboard_run["poses"], "no progress was shown"
+
+
+def test_the_run_waits_for_approval_with_the_plan_s_contact_sheet(dashboard_run):
+    assert dashboard_run["confirm_default"] is True
+    assert "pose" not in dashboard_run["poses_before_approval"]
+    assert dashboard_run["plan_preview_loaded"]
 
 
 def test_the_live_view_updates_while_the_arm_moves(dashboard_run):
@@ -165,7 +177,7 @@ def test_every_image_loads_and_the_page_logs_no_errors(dashboard_run):
 
 
 def test_screenshots_are_written_for_a_person_to_look_at(dashboard_run):
-    for key in ("mid_run_shot", "result_shot"):
+    for key in ("approval_shot", "mid_run_shot", "result_shot"):
         assert dashboard_run[key].stat().st_size > 10_000
 
 

@@ -194,7 +194,7 @@ async function onEvent(id, ev) {
   }
   logEvent(ev.kind, ev.data.message || "", d.level || (ev.kind === "error" ? "error" : ""));
   setProgress(d.step, d.pose, d.n_poses);
-  if (ev.kind === "state" || d.state === "awaiting_approval" || /awaiting.approval/.test(ev.data.message || "")) {
+  if (ev.kind === "awaiting_approval" || d.state === "awaiting_approval") {
     await checkApproval(id);
   }
 }
