@@ -487,7 +487,8 @@ def create_app(
         responses={200: {"content": {"text/html": {}},
                          "description": "the run's self-contained calibration report"},
                    404: {"description": "unknown job"},
-                   409: {"description": "the job has no run log with a result (yet)"}},
+                   409: {"description": "the job has no run log with a result (yet)"},
+                   **read_responses},
     )
     async def calibration_report(
         job_id: str, authed: Reader, replay: Annotated[Literal["true", "false"], Query()] = "true",
@@ -666,7 +667,8 @@ def create_app(
         responses={200: {"content": {"image/jpeg": {}},
                          "description": "the newest live frame, detected corners drawn; "
                          "`X-Frame-Seq` counts frames, `X-Frame-Label` says what the arm did"},
-                   204: {"description": "no frame yet"}, 404: {"description": "unknown job"}},
+                   204: {"description": "no frame yet"}, 404: {"description": "unknown job"},
+                   **read_responses},
     )
     def calibration_frame(job_id: str, authed: Reader) -> Response:
         """The newest camera frame of the running (or last) job, for the live view."""
@@ -684,7 +686,7 @@ def create_app(
         "/drift.svg", tags=["transform"], response_class=Response,
         responses={200: {"content": {"image/svg+xml": {}},
                          "description": "drift of the verify runs over time against the "
-                         "thresholds (mm and deg)"}},
+                         "thresholds (mm and deg)"}, **read_responses},
     )
     def drift_plot(authed: Reader) -> Response:
         """The drift plot of every verify run, newest 200, drawn with matplotlib."""

@@ -48,6 +48,7 @@ def unreachable_cell(tmp: Path) -> dict:
     doc.pop("sim")
     nobody, _ = free_loopback_address()
     doc["robot"].update(driver="ur_rtde", host=nobody, timeout_s=2.0)
+    doc["camera"].update(driver="opencv", device=99)  # never reached: the robot fails first
     return doc
 
 
