@@ -601,6 +601,16 @@ def serve(config_path: str, host: str = "127.0.0.1", port: int = 8000) -> int:
             "no API token configured: listening on %s only; any local user can start runs. "
             "Set HANDEYE_TOKEN to serve on the network.", host,
         )
+    _end_stale_children(config)
     app = create_app(config, text)
     uvicorn.run(app, host=host, port=port, log_level="info", timeout_graceful_shutdown=5)
     return 0
+
+
+def _end_stale_children(config: CellConfig) -> None:
+    """Record this service's children; end those a killed predecessor left running."""
+    from service.procs import start_service_registry
+
+    for r in start_service_registry(config.api.db_path):
+        log.warning("ended a stale %s (pid %s) of the service pid %s", r.get("role"),
+                    r.get("pid"), (r.get("owner") or {}).get("pid"))

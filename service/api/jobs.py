@@ -12,6 +12,7 @@ configured thresholds, then flags it or starts a recalibration
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 import traceback
@@ -28,7 +29,12 @@ log = logging.getLogger("handeye.jobs")
 
 Runner = Callable[..., Any]
 MODES = ("calibrate", "verify", "dry_run")
-INTERRUPTED_REASON = "the service stopped while this job was running"
+INTERRUPTED_REASON = "service stopped during the run"
+
+
+def interrupted_reason(service_pid: int | None) -> str:
+    """Why a job left running by a service process that is gone was closed."""
+    return INTERRUPTED_REASON + (f" (pid {service_pid})" if service_pid else "")
 
 
 class RobotBusyError(RuntimeError):
@@ -116,18 +122,22 @@ class JobManager:
     def recover(self) -> list[str]:
         """Mark the jobs a dead process left queued/running ``interrupted``; their ids.
 
-        Each keeps the newest MCAP log found in its output folder.
+        Each carries the reason with the pid of the service process that ran it
+        and keeps the newest MCAP log found in its output folder.
         """
         ids = self.store.mark_interrupted(self.clock(), INTERRUPTED_REASON)
         for job_id in ids:
             job = self.store.get_job(job_id)
-            out_dir = (job["options"] or {}).get("out_dir") if job else None
+            options = (job["options"] or {}) if job else {}
+            reason = interrupted_reason(options.get("service_pid"))
+            out_dir = options.get("out_dir")
             logs = sorted(Path(out_dir).glob("*.mcap"), key=lambda p: p.stat().st_mtime) if (
                 out_dir and Path(out_dir).is_dir()
             ) else []
+            self.store.update_job(job_id, error=reason)
             if logs and not job["mcap_path"]:
                 self.store.update_job(job_id, mcap_path=str(logs[-1]))
-            self._emit(job_id, "error", INTERRUPTED_REASON)
+            self._emit(job_id, "error", reason)
             log.warning("job %s was interrupted by a stop of the service", job_id)
         return ids
 
@@ -182,6 +192,7 @@ class JobManager:
             options = {
                 "mode": mode, "n_poses": n_poses, "speed_scale": speed_scale,
                 "out_dir": str(Path(self.config.output.dir) / job_id),
+                "service_pid": os.getpid(),
             }
             self.store.create_job({
                 "id": job_id, "mode": mode, "state": "queued", "trigger": trigger,

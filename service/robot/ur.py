@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from planner.models import URModel, get_model
+from service import procs
 from service.robot.base import ProtectiveStop, Robot, RobotConnectionError, RobotError, RobotState
 
 # planner.kinematics and solver.transforms (scipy) are imported where they are
@@ -155,8 +156,18 @@ def move_duration_s(q_from: np.ndarray, q_to: np.ndarray, speed: float, accel: f
 # ---------------------------------------------------------------- worker side
 
 
-def _worker_main(conn: Any, host: str) -> None:  # pragma: no cover - runs in the worker process
-    """Worker process: owns the ``ur_rtde`` interfaces, answers ``(op, args)`` requests."""
+def _worker_main(
+    conn: Any, host: str, parent_pid: int | None = None
+) -> None:  # pragma: no cover - runs in the worker process
+    """Worker process: owns the ``ur_rtde`` interfaces, answers ``(op, args)`` requests.
+
+    It ends when ``parent_pid`` (the driver's process) ends, even while
+    ``ur_rtde`` blocks (:func:`service.procs.die_with_parent`).
+    """
+    if parent_pid is not None:
+        from service.procs import die_with_parent
+
+        die_with_parent(parent_pid)
     import dashboard_client
     import rtde_control
     import rtde_receive
@@ -248,10 +259,12 @@ class _Worker:
         ctx = multiprocessing.get_context("spawn")
         self.conn, child = ctx.Pipe()
         self.process = ctx.Process(
-            target=_worker_main, args=(child, host), name="ur-rtde-worker", daemon=True
+            target=_worker_main, args=(child, host, os.getpid()), name="ur-rtde-worker",
+            daemon=True,
         )
         self.process.start()
         child.close()
+        procs.track(self.process.pid, "ur-rtde-worker")
 
     def call(self, op: str, args: tuple[Any, ...], timeout_s: float) -> Any:
         try:
@@ -278,6 +291,7 @@ class _Worker:
             self.process.kill()
         self.process.join(2.0)
         self.conn.close()
+        procs.untrack(self.process.pid)
 
     def close(self, timeout_s: float) -> None:
         with contextlib.suppress(RobotError):

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from service import procs
 from service.config import CellConfig
 from solver.transforms import Array
 
@@ -56,7 +57,10 @@ class SimController:
     """Runs ``handeye sim-controller`` as a child process for the duration of a run.
 
     It listens on ``robot.host`` (a loopback address: 127.0.0.1, or another
-    127.x.y.z so that several simulated cells can run side by side).
+    127.x.y.z so that several simulated cells can run side by side). It ends
+    when the process that started it ends, even by ``kill -9``
+    (:func:`service.procs.die_with_parent`), and is recorded in the service's
+    child registry (:mod:`service.procs`).
     """
 
     def __init__(self, config: CellConfig, log_path: Path | None = None):
@@ -83,13 +87,16 @@ class SimController:
             "--reported-error", sim.reported_error,
             "--control-port", str(CONTROL_PORT),
             "--host", self.host,
+            "--parent-pid", str(os.getpid()),
         ]
         out = open(self.log_path, "ab") if self.log_path else subprocess.DEVNULL  # noqa: SIM115
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env)
+        procs.track(self.proc.pid, "sim-controller")
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
+                procs.untrack(self.proc.pid)
                 raise SimCellError(
                     f"simulated controller exited at start-up (code {self.proc.returncode})"
                 )
@@ -120,6 +127,7 @@ class SimController:
             except (SimCellError, subprocess.TimeoutExpired):
                 self.proc.kill()
                 self.proc.wait(timeout=5)
+        procs.untrack(self.proc.pid)
         self.proc = None
 
     def __enter__(self) -> SimController:

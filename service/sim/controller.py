@@ -879,6 +879,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reported-error", choices=("none", "realistic"), default="realistic",
                    help="error of the reported pose against the truth")  # fmt: skip
     p.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+    p.add_argument("--parent-pid", type=int, default=None,
+                   help="end when this process (the service that started it) ends")
     return p
 
 
@@ -887,6 +889,10 @@ def main(argv: list[str] | None = None) -> int:
     from service.sim.rtde_servers import ControllerServers
 
     args = build_parser().parse_args(argv)
+    if args.parent_pid is not None:
+        from service.procs import die_with_parent
+
+        die_with_parent(args.parent_pid)
     logging.basicConfig(
         level=args.log_level.upper(), stream=sys.stderr, format="%(asctime)s sim %(message)s"
     )
