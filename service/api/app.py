@@ -35,7 +35,12 @@ from fastapi.responses import JSONResponse, PlainTextResponse, StreamingResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from service.api.jobs import JobManager, NoActiveTransformError, RobotBusyError
+from service.api.jobs import (
+    JobManager,
+    NoActiveTransformError,
+    RobotBusyError,
+    ServiceStoppingError,
+)
 from service.api.metrics import CONTENT_TYPE, render_metrics
 from service.api.scheduler import Scheduler, iso, validate_cron
 from service.api.store import FINAL_STATES, Store, jsonable
@@ -51,6 +56,7 @@ log = logging.getLogger("handeye.api")
 SSE_POLL_S = 0.05
 SSE_HEARTBEAT_S = 15.0
 CANCEL_WAIT_S = 10.0
+SSE_STOP_WAIT_S = 3.0
 
 
 def _version() -> str:
@@ -330,7 +336,8 @@ def create_app(
     @secured.post(
         "/calibrations", status_code=202, response_model=StartResponse,
         tags=["calibrations"],
-        responses={409: {"description": "a job already drives the robot, or nothing to verify"}},
+        responses={409: {"description": "a job already drives the robot, or nothing to verify"},
+                   503: {"description": "the service is stopping"}},
     )
     def start_calibration(
         response: Response, body: Annotated[StartRequest | None, Body()] = None,
@@ -343,6 +350,8 @@ def create_app(
             return JSONResponse({"detail": str(e), "job_id": e.job_id}, status_code=409)
         except NoActiveTransformError as e:
             raise HTTPException(409, str(e)) from None
+        except ServiceStoppingError as e:
+            raise HTTPException(503, str(e)) from None
         response.headers["Location"] = f"/calibrations/{job_id}"
         return {"id": job_id, "state": "queued"}
 
@@ -548,7 +557,10 @@ def _sse_frame(kind: str, data: dict, event_id: int | None = None) -> str:
 
 
 async def _sse(store: Store, jobs: JobManager, job_id: str, after: int) -> AsyncIterator[str]:
+    """The stream of one job; when the service stops, ``end`` once the job has ended (or
+    after ``SSE_STOP_WAIT_S``, within uvicorn's graceful drain)."""
     last_beat = time.monotonic()
+    stop_deadline: float | None = None
     while True:
         seen = jobs.changes
         job = store.get_job(job_id)
@@ -562,8 +574,14 @@ async def _sse(store: Store, jobs: JobManager, job_id: str, after: int) -> Async
                 "error": job["error"] if job else None,
             })
             return
+        if jobs.stopping:
+            stop_deadline = stop_deadline or time.monotonic() + SSE_STOP_WAIT_S
+            if time.monotonic() > stop_deadline:
+                yield _sse_frame("end", {"id": job_id, "state": job["state"],
+                                         "error": f"{jobs.stopping}; the job is still stopping"})
+                return
         waited = 0.0
-        while jobs.changes == seen and waited < 1.0:
+        while jobs.changes == seen and waited < 1.0 and not (jobs.stopping and waited > 0.2):
             await asyncio.sleep(SSE_POLL_S)
             waited += SSE_POLL_S
         if time.monotonic() - last_beat > SSE_HEARTBEAT_S:
@@ -603,8 +621,16 @@ def serve(config_path: str, host: str = "127.0.0.1", port: int = 8000) -> int:
         )
     _end_stale_children(config)
     app = create_app(config, text)
-    uvicorn.run(app, host=host, port=port, log_level="info", timeout_graceful_shutdown=5)
+    _run_stop_first(app, uvicorn.Config(app, host=host, port=port, log_level="info",
+                                        timeout_graceful_shutdown=5))
     return 0
+
+
+def _run_stop_first(app: FastAPI, config: Any) -> None:
+    """uvicorn's ``run``, with SIGTERM / SIGINT stopping the arm before the drain."""
+    from service.api.shutdown import StopFirstServer
+
+    StopFirstServer(config, app).run()
 
 
 def _end_stale_children(config: CellConfig) -> None:

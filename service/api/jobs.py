@@ -49,6 +49,10 @@ class NoActiveTransformError(RuntimeError):
     """A verify run needs an active transform to check."""
 
 
+class ServiceStoppingError(RuntimeError):
+    """The service is stopping: no new run starts."""
+
+
 def _default_runner() -> Runner:
     from service.run.runner import run_calibration
 
@@ -104,6 +108,7 @@ class JobManager:
         self._cancel: dict[str, threading.Event] = {}
         self._threads: dict[str, threading.Thread] = {}
         self.changes = 0
+        self.stopping: str | None = None
 
     # queries ------------------------------------------------------------------
 
@@ -186,6 +191,8 @@ class JobManager:
             if n_poses is None:
                 n_poses = self.config.api.verify.n_poses
         with self._lock:
+            if self.stopping:
+                raise ServiceStoppingError(f"{self.stopping}: no new run starts")
             if self._active_id is not None:
                 raise RobotBusyError(self._active_id)
             job_id = uuid.uuid4().hex
@@ -211,6 +218,8 @@ class JobManager:
             )
             self._threads[job_id] = thread
             self.changes += 1
+            if self.stopping:  # halted while this job was being created
+                cancel.set()
         thread.start()
         return job_id
 
@@ -233,6 +242,17 @@ class JobManager:
                     break
                 self._done.wait(left)
         return self.store.get_job(job_id)
+
+    def halt(self, reason: str) -> None:
+        """Stop at once: refuse new runs and cancel every job (its run stops the arm).
+
+        Safe to call from a signal handler: it takes no lock and writes nothing;
+        the jobs record ``cancelled`` with ``reason`` as they end.
+        """
+        self.stopping = reason
+        for event in list(self._cancel.values()):
+            event.set()
+        self.changes += 1
 
     def shutdown(self, timeout_s: float = 10.0) -> None:
         """Cancel the running job (the arm stops) and wait for it to end."""
@@ -320,6 +340,8 @@ class JobManager:
         }
         if cancel.is_set() and outcome.state == "failed":
             fields.update(state="cancelled", error=f"cancelled by the operator ({outcome.error})")
+        if cancel.is_set() and self.stopping and fields["state"] == "cancelled":
+            fields["error"] = f"{self.stopping}; the arm was stopped ({outcome.error})"
         if outcome.mcap_path:
             fields["mcap_path"] = str(outcome.mcap_path)
         drift_exceeded = False

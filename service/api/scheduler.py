@@ -179,6 +179,10 @@ class Scheduler:
         self._thread = threading.Thread(target=loop, name="handeye-scheduler", daemon=True)
         self._thread.start()
 
+    def halt(self) -> None:
+        """Fire nothing from now on (signal-handler safe; :meth:`stop` joins the thread)."""
+        self._stop.set()
+
     def stop(self) -> None:
         self._stop.set()
         if self._thread is not None:
