@@ -156,6 +156,16 @@ class ScheduleOut(BaseModel):
     skips: int
     created_at: str | None
     updated_at: str | None
+    queued_due_at: str | None = Field(
+        None, description="a due run waits for the robot: the time it came due")
+
+
+class ScheduleHistoryOut(BaseModel):
+    due_at: str | None
+    at: str | None
+    outcome: Literal["started", "queued", "skipped", "dropped"]
+    job_id: str | None
+    note: str
 
 
 class HealthOut(BaseModel):
@@ -480,6 +490,17 @@ def create_app(
     def put_schedule(name: ScheduleName, body: ScheduleRequest) -> Any:
         """Create or replace a schedule. ``verify`` checks drift; ``recalibrate`` calibrates."""
         return scheduler.put(name, body.cron, body.mode, body.enabled)
+
+    @app.get("/schedules/{name}/history", response_model=list[ScheduleHistoryOut],
+             tags=["schedules"], responses={404: {"description": "unknown schedule"}})
+    def schedule_history(
+        name: ScheduleName, limit: Annotated[int, Query(ge=1, le=500)] = 100,
+    ) -> Any:
+        """What the schedule's due times led to, newest first: started, queued (the robot
+        was busy), skipped (already queued, queue full, nothing to verify) or dropped."""
+        if scheduler.get(name) is None:
+            raise HTTPException(404, f"no schedule {name!r}")
+        return scheduler.history(name, limit)
 
     @secured.delete("/schedules/{name}", status_code=204, tags=["schedules"],
                     responses={404: {"description": "unknown schedule"}})

@@ -1,12 +1,18 @@
 """Scheduled runs: 5-field cron expressions that start verify or recalibrate jobs.
 
 Times are evaluated in the server's local time zone (``TZ``, else
-``/etc/localtime``, else UTC). A schedule whose time comes while a job drives
-the robot is skipped with a note, never queued; fire times missed while the
-service was down are not caught up (the next one is computed at start-up).
-:meth:`Scheduler.tick` does one pass at the injected clock's time, so tests
-fire a schedule by moving the clock; :meth:`Scheduler.start` calls it from a
-background thread.
+``/etc/localtime``, else UTC). When a schedule comes due it joins a queue;
+every tick starts the queued run that has waited longest (oldest due time
+first; among runs due at the same time, the schedule that ran least recently,
+then the name) as soon as no job drives the robot. The queue is bounded: one
+entry per schedule (a schedule that comes due again while queued is recorded
+as skipped, it runs once) and at most :data:`MAX_QUEUED` entries. Every due
+time leaves a line in the schedule's history (``started``, ``queued``,
+``skipped``, ``dropped``) in the store; the queue survives a restart. Fire
+times missed while the service was down are not caught up (the next one is
+computed at start-up). :meth:`Scheduler.tick` does one pass at the injected
+clock's time, so tests fire a schedule by moving the clock;
+:meth:`Scheduler.start` calls it from a background thread.
 """
 
 from __future__ import annotations
@@ -20,13 +26,21 @@ from datetime import UTC, datetime, tzinfo
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 from croniter import croniter
+from croniter.croniter import CroniterBadDateError
 
-from service.api.jobs import JobManager, NoActiveTransformError, RobotBusyError
+from service.api.jobs import (
+    JobManager,
+    NoActiveTransformError,
+    RobotBusyError,
+    ServiceStoppingError,
+)
 from service.api.store import Store
 
 log = logging.getLogger("handeye.scheduler")
 
 SCHEDULE_MODES = ("verify", "recalibrate")
+MAX_QUEUED = 8
+MAX_CRON_CHARS = 200
 
 
 def local_timezone() -> tzinfo:
@@ -46,22 +60,44 @@ def local_timezone() -> tzinfo:
 
 
 def validate_cron(expr: str) -> str:
-    """``expr`` normalised to single spaces; ValueError naming the problem."""
+    """``expr`` normalised to single spaces; ValueError naming the problem.
+
+    The one check of a cron expression (the API's request model calls it):
+    five fields, each valid, and a date that matches (``0 0 30 2 *`` never
+    comes due and is refused).
+    """
+    if len(expr) > MAX_CRON_CHARS:
+        raise ValueError(f"a cron expression has at most {MAX_CRON_CHARS} characters")
     fields = expr.split()
     if len(fields) != 5:
         raise ValueError(
             f"expected 5 fields (minute hour day-of-month month day-of-week), got {len(fields)}"
         )
     norm = " ".join(fields)
-    if not croniter.is_valid(norm):
+    try:
+        valid = croniter.is_valid(norm)
+    except Exception:  # noqa: BLE001 - whatever croniter trips over is an invalid expression
+        valid = False
+    if not valid:
         raise ValueError(f"{norm!r} is not a valid cron expression")
+    next_fire_time(norm, 0.0)
     return norm
 
 
 def next_fire_time(expr: str, after_s: float, tz: tzinfo = UTC) -> float:
-    """The first time [unix s] strictly after ``after_s`` that ``expr`` matches in ``tz``."""
+    """The first time [unix s] strictly after ``after_s`` that ``expr`` matches in ``tz``.
+
+    Raises
+    ------
+    ValueError : no date matches ``expr`` (e.g. day 30 of February).
+    """
     base = datetime.fromtimestamp(after_s, tz)
-    return float(croniter(expr, base).get_next(float))
+    try:
+        return float(croniter(expr, base).get_next(float))
+    except CroniterBadDateError:
+        raise ValueError(
+            f"{expr!r} never comes due: no date matches its day of month and month"
+        ) from None
 
 
 def iso(t: float | None) -> str | None:
@@ -87,7 +123,15 @@ class Scheduler:
         self._thread: threading.Thread | None = None
         now = clock()
         for s in store.list_schedules():
-            store.update_schedule(s["name"], next_run_at=next_fire_time(s["cron"], now, self.tz))
+            store.update_schedule(s["name"], next_run_at=self._next(s, now))
+
+    def _next(self, s: dict, now: float) -> float | None:
+        """The schedule's next fire time, ``None`` (never) for a cron that matches no date."""
+        try:
+            return next_fire_time(s["cron"], now, self.tz)
+        except ValueError as e:
+            log.warning("schedule %s: %s", s["name"], e)
+            return None
 
     def put(self, name: str, cron: str, mode: str, enabled: bool = True) -> dict:
         """Create or replace a schedule; ValueError for a bad cron or mode."""
@@ -102,6 +146,8 @@ class Scheduler:
                 "created_at": old.get("created_at", now), "updated_at": now,
                 "next_run_at": next_fire_time(cron, now, self.tz),
             })
+            if not enabled and self.store.unqueue_schedule(name):
+                self._history(name, now, now, "dropped", "schedule disabled while queued")
         return self.get(name)
 
     def get(self, name: str) -> dict | None:
@@ -113,7 +159,16 @@ class Scheduler:
 
     def delete(self, name: str) -> bool:
         with self._lock:
+            self.store.unqueue_schedule(name)
             return self.store.delete_schedule(name)
+
+    def history(self, name: str, limit: int = 100) -> list[dict]:
+        """What the schedule's due times led to, newest first."""
+        return [
+            {"due_at": iso(h["due_at"]), "at": iso(h["at"]), "outcome": h["outcome"],
+             "job_id": h["job_id"], "note": h["note"]}
+            for h in self.store.schedule_history(name, limit)
+        ]
 
     def _public(self, s: dict) -> dict:
         return {
@@ -123,45 +178,109 @@ class Scheduler:
             "last_run_at": iso(s["last_run_at"]), "last_job_id": s["last_job_id"],
             "last_note": s["last_note"], "runs": s["runs"], "skips": s["skips"],
             "created_at": iso(s["created_at"]), "updated_at": iso(s["updated_at"]),
+            "queued_due_at": iso(self._queued().get(s["name"])),
         }
 
-    def tick(self) -> list[dict]:
-        """Fire every enabled schedule whose time has come; what each firing did.
+    def _queued(self) -> dict[str, float]:
+        return {q["name"]: q["due_at"] for q in self.store.schedule_queue()}
 
-        Each entry is ``{"name", "job_id" | None, "note"}``; a schedule fires at
-        most once per tick however many of its times have passed.
+    def tick(self) -> list[dict]:
+        """Queue the schedules that came due, then start the queued run first in line.
+
+        Returns what this pass did, one entry per schedule it touched:
+        ``{"name", "outcome", "job_id" | None, "note", "due_at"}`` with outcome
+        ``started``, ``queued`` (waits for the robot), ``skipped`` (already
+        queued, queue full, or nothing to verify) or ``dropped``. A schedule
+        comes due at most once per tick however many of its times have passed.
         """
-        fired = []
         with self._lock:
             now = self.clock()
-            for s in self.store.list_schedules():
-                if not s["enabled"]:
+            schedules = {s["name"]: s for s in self.store.list_schedules()}
+            done: dict[str, dict] = {}
+            new: set[str] = set()
+            for s in schedules.values():
+                if not s["enabled"] or s["next_run_at"] is None or s["next_run_at"] > now:
                     continue
-                if s["next_run_at"] is None or s["next_run_at"] > now:
+                due = s["next_run_at"]
+                self.store.update_schedule(s["name"], next_run_at=self._next(s, now))
+                queued = self._queued()
+                if s["name"] in queued:
+                    done[s["name"]] = self._skip(
+                        s, due, now, f"still queued since its time {iso(queued[s['name']])}; "
+                        "it runs once")
+                elif len(queued) >= MAX_QUEUED:
+                    done[s["name"]] = self._skip(
+                        s, due, now, f"the queue is full ({MAX_QUEUED} runs wait for the robot)")
+                else:
+                    self.store.queue_schedule(s["name"], due, now)
+                    new.add(s["name"])
+            for entry in self._in_line(schedules):
+                s = schedules.get(entry["name"])
+                if s is None or not s["enabled"]:
+                    self.store.unqueue_schedule(entry["name"])
+                    done[entry["name"]] = self._entry(entry["name"], entry["due_at"], now,
+                                                      "dropped", "schedule gone or disabled")
                     continue
-                fired.append(self._fire(s, now))
-                self.store.update_schedule(
-                    s["name"], next_run_at=next_fire_time(s["cron"], now, self.tz)
-                )
-        return fired
+                outcome = self._start(s, entry["due_at"], now)
+                if outcome is None:  # the robot is busy: everyone keeps their place
+                    break
+                done[s["name"]] = outcome
+                if outcome["job_id"] is not None:
+                    break
+            for name in sorted(new - set(done)):
+                due = self._queued()[name]
+                busy = self.jobs.active_job_id
+                note = (f"queued at {iso(now)}: job {busy} is driving the robot" if busy
+                        else f"queued at {iso(now)}")
+                log.info("schedule %s %s", name, note)
+                done[name] = self._entry(name, due, now, "queued", note)
+                self.store.update_schedule(name, last_note=note)
+        return list(done.values())
 
-    def _fire(self, s: dict, now: float) -> dict:
+    def _in_line(self, schedules: dict[str, dict]) -> list[dict]:
+        """The queue in the order runs start: oldest due time first, then the schedule
+        that ran least recently, then the name."""
+        def key(q: dict) -> tuple:
+            last = (schedules.get(q["name"]) or {}).get("last_run_at") or 0.0
+            return (q["due_at"], last, q["name"])
+
+        return sorted(self.store.schedule_queue(), key=key)
+
+    def _entry(self, name: str, due: float, now: float, outcome: str, note: str,
+               job_id: str | None = None) -> dict:
+        self._history(name, due, now, outcome, note, job_id)
+        return {"name": name, "outcome": outcome, "job_id": job_id, "note": note,
+                "due_at": due}
+
+    def _history(self, name: str, due: float, now: float, outcome: str, note: str,
+                 job_id: str | None = None) -> None:
+        self.store.add_schedule_history(name, due, now, outcome, note, job_id)
+
+    def _skip(self, s: dict, due: float, now: float, why: str) -> dict:
+        note = f"skipped at {iso(now)}: {why}"
+        log.warning("schedule %s %s", s["name"], note)
+        self.store.update_schedule(s["name"], last_note=note, skips=s["skips"] + 1)
+        s["skips"] += 1
+        return self._entry(s["name"], due, now, "skipped", note)
+
+    def _start(self, s: dict, due: float, now: float) -> dict | None:
+        """Start the queued run of ``s``; what happened, ``None`` when it must wait."""
         mode = "verify" if s["mode"] == "verify" else "calibrate"
         try:
             job_id = self.jobs.start(mode, trigger=f"schedule:{s['name']}")
-        except (RobotBusyError, NoActiveTransformError) as e:
-            note = f"skipped at {iso(now)}: {e}"
-            log.warning("schedule %s %s", s["name"], note)
-            self.store.update_schedule(
-                s["name"], last_run_at=now, last_job_id=None, last_note=note, skips=s["skips"] + 1
-            )
-            return {"name": s["name"], "job_id": None, "note": note}
-        note = f"started {mode} job {job_id} at {iso(now)}"
+        except (RobotBusyError, ServiceStoppingError):
+            return None
+        except NoActiveTransformError as e:
+            self.store.unqueue_schedule(s["name"])
+            return self._skip(s, due, now, str(e))
+        self.store.unqueue_schedule(s["name"])
+        waited = f" (due {iso(due)})" if due < now - 60 else ""
+        note = f"started {mode} job {job_id} at {iso(now)}{waited}"
         log.info("schedule %s %s", s["name"], note)
         self.store.update_schedule(
             s["name"], last_run_at=now, last_job_id=job_id, last_note=note, runs=s["runs"] + 1
         )
-        return {"name": s["name"], "job_id": job_id, "note": note}
+        return self._entry(s["name"], due, now, "started", note, job_id)
 
     def start(self, interval_s: float = 1.0) -> None:
         """Tick every ``interval_s`` (wall time) in a daemon thread until :meth:`stop`."""

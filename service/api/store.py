@@ -70,6 +70,26 @@ CREATE TABLE IF NOT EXISTS meta (
 );
 """
 
+# The scheduler's queue (one entry per schedule at most) and the history of what each
+# schedule's due times led to (started, queued, skipped, dropped).
+_SCHEDULER_SCHEMA = """
+CREATE TABLE IF NOT EXISTS schedule_queue (
+    name TEXT PRIMARY KEY,
+    due_at REAL NOT NULL,
+    queued_at REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS schedule_history (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    name TEXT NOT NULL,
+    due_at REAL NOT NULL,
+    at REAL NOT NULL,
+    outcome TEXT NOT NULL,
+    job_id TEXT,
+    note TEXT NOT NULL
+);
+CREATE INDEX IF NOT EXISTS schedule_history_by_name ON schedule_history (name, id);
+"""
+
 _JOB_JSON = ("options", "progress", "result")
 _JOB_COLUMNS = (
     "id", "mode", "state", "trigger", "options", "progress", "result", "error", "note",
@@ -120,6 +140,7 @@ class Store:
             self._db.execute("PRAGMA synchronous=NORMAL")
             self._db.execute("PRAGMA busy_timeout=5000")
             self._db.executescript(_SCHEMA)
+            self._db.executescript(_SCHEDULER_SCHEMA)
 
     def close(self) -> None:
         with self._lock:
@@ -276,6 +297,40 @@ class Store:
 
     def delete_schedule(self, name: str) -> bool:
         return self._exec("DELETE FROM schedules WHERE name = ?", (name,)).rowcount > 0
+
+    # schedule queue and history ------------------------------------------------
+
+    def queue_schedule(self, name: str, due_at: float, queued_at: float) -> bool:
+        """Queue a due run of schedule ``name``; ``False`` when one is already queued."""
+        cur = self._exec(
+            "INSERT OR IGNORE INTO schedule_queue (name, due_at, queued_at) VALUES (?, ?, ?)",
+            (name, due_at, queued_at),
+        )
+        return cur.rowcount > 0
+
+    def unqueue_schedule(self, name: str) -> bool:
+        return self._exec("DELETE FROM schedule_queue WHERE name = ?", (name,)).rowcount > 0
+
+    def schedule_queue(self) -> list[dict]:
+        """Queued runs ``{"name", "due_at", "queued_at"}``, oldest due first."""
+        rows = self._all("SELECT * FROM schedule_queue ORDER BY due_at, queued_at, name")
+        return [dict(r) for r in rows]
+
+    def add_schedule_history(self, name: str, due_at: float, at: float, outcome: str,
+                             note: str, job_id: str | None = None) -> int:
+        cur = self._exec(
+            "INSERT INTO schedule_history (name, due_at, at, outcome, job_id, note)"
+            " VALUES (?, ?, ?, ?, ?, ?)", (name, due_at, at, outcome, job_id, note),
+        )
+        return int(cur.lastrowid)
+
+    def schedule_history(self, name: str | None = None, limit: int = 100) -> list[dict]:
+        """What due times led to (newest first), of one schedule or of all."""
+        rows = self._all(
+            "SELECT * FROM schedule_history WHERE (:name IS NULL OR name = :name)"
+            " ORDER BY id DESC LIMIT :limit", {"name": name, "limit": limit},
+        )
+        return [dict(r) for r in rows]
 
     # meta ---------------------------------------------------------------------
 

@@ -155,19 +155,6 @@ def test_disabled_schedule_does_not_fire(cell):
     assert fire(cell) == []
 
 
-def test_schedule_due_while_a_job_runs_is_skipped_with_a_note(tmp_path):
-    c = Cell(tmp_path, runner=FakeRunner(block=True))
-    busy = c.start()
-    put(c, mode="recalibrate")
-    c.clock.advance(301)
-    [fired] = c.app.state.scheduler.tick()
-    assert fired["job_id"] is None
-    s = c.client.get("/schedules").json()[0]
-    assert s["skips"] == 1 and busy in s["last_note"] and "skipped" in s["last_note"]
-    c.finish()
-    assert c.client.get("/calibrations").json()["total"] == 1
-
-
 def test_verify_schedule_without_an_active_transform_is_skipped(cell):
     put(cell, mode="verify")
     [fired] = fire(cell)
