@@ -26,12 +26,20 @@ Plus metadata record ``handeye.run`` (``software_version``, ``config_yaml``
 and the caller's keys) and attachment ``config.yaml`` (the config verbatim).
 Times are host-clock nanoseconds (``time.time_ns()``); a frame's messages all
 carry its capture time ``t_ns`` as log time and header stamp.
+
+A write that fails (the output area full, a file size limit) raises
+:class:`RecordingError` saying so; the recorder then refuses every further
+write with the same error and writes nothing more, so the file keeps every
+record finished before the failure (read it with :mod:`service.log.logreader`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import json
 import math
+import os
 import threading
 import time
 from pathlib import Path
@@ -193,6 +201,46 @@ def encode_png(image: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+class RecordingError(RuntimeError):
+    """The run log could not be written (the output area is full, or the file cannot grow)."""
+
+
+LOW_SPACE_BYTES = 1 << 20
+
+
+def write_failure(path: Path, error: BaseException) -> str:
+    """Why writing ``path`` failed, for the operator: a full output area named as such."""
+    try:
+        st = os.statvfs(path.parent)
+        free = st.f_bavail * st.f_frsize
+    except OSError:
+        free = None
+    if free is not None and free < LOW_SPACE_BYTES:
+        return (f"cannot write the run log {path}: the output area {path.parent} is full "
+                f"({free} bytes free); the log keeps what was written before")
+    why = getattr(error, "strerror", None) or str(error)
+    return (f"cannot write the run log {path} (disk full or a file size limit?): {why}; "
+            "the log keeps what was written before")
+
+
+def _guarded(method):
+    """Turn a failed write into :class:`RecordingError`; after one, refuse every write."""
+
+    @functools.wraps(method)
+    def wrapper(self: RunRecorder, *args: Any, **kwargs: Any) -> Any:
+        if self.failed is not None:
+            raise RecordingError(self.failed)
+        try:
+            return method(self, *args, **kwargs)
+        except (RuntimeError, OSError) as e:
+            if self._closed:
+                raise
+            self.failed = write_failure(self.path, e)
+            raise RecordingError(self.failed) from e
+
+    return wrapper
+
+
 class RunRecorder:
     """Writes one run's MCAP log incrementally.
 
@@ -223,27 +271,34 @@ class RunRecorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
         self._closed = False
-        self.context = foxglove.Context()
-        options = MCAPWriteOptions(compression=MCAPCompression.Lz4, chunk_size=CHUNK_SIZE_BYTES)
-        self._writer = foxglove.open_mcap(self.path, context=self.context, writer_options=options)
-        now = time.time_ns()
-        meta = {str(k): str(v) for k, v in (metadata or {}).items()}
-        meta.update(software_version=str(software_version), config_yaml=str(config_text))
-        self._writer.write_metadata(RUN_METADATA, meta)
-        self._writer.attach(
-            log_time=now, create_time=now, name=CONFIG_ATTACHMENT,
-            media_type="application/yaml", data=str(config_text).encode("utf-8"),
-        )
-        ctx = self.context
-        self._image = CompressedImageChannel("/camera/image", context=ctx)
-        self._calibration = CameraCalibrationChannel("/camera/calibration", context=ctx)
-        self._joints = JointStatesChannel("/robot/joint_states", context=ctx)
-        self._tf = FrameTransformsChannel("/tf", context=ctx)
-        self._log = LogChannel("/events", context=ctx)
-        self._events = foxglove.Channel("/handeye/events", schema=EVENT_SCHEMA, context=ctx)
-        self._samples = foxglove.Channel("/handeye/samples", schema=SAMPLE_SCHEMA, context=ctx)
-        self._result = foxglove.Channel("/handeye/result", schema=RESULT_SCHEMA, context=ctx)
-        self._writer.flush()
+        self.failed: str | None = None
+        try:
+            self.context = foxglove.Context()
+            options = MCAPWriteOptions(compression=MCAPCompression.Lz4, chunk_size=CHUNK_SIZE_BYTES)
+            self._writer = foxglove.open_mcap(
+                self.path, context=self.context, writer_options=options
+            )
+            now = time.time_ns()
+            meta = {str(k): str(v) for k, v in (metadata or {}).items()}
+            meta.update(software_version=str(software_version), config_yaml=str(config_text))
+            self._writer.write_metadata(RUN_METADATA, meta)
+            self._writer.attach(
+                log_time=now, create_time=now, name=CONFIG_ATTACHMENT,
+                media_type="application/yaml", data=str(config_text).encode("utf-8"),
+            )
+            ctx = self.context
+            self._image = CompressedImageChannel("/camera/image", context=ctx)
+            self._calibration = CameraCalibrationChannel("/camera/calibration", context=ctx)
+            self._joints = JointStatesChannel("/robot/joint_states", context=ctx)
+            self._tf = FrameTransformsChannel("/tf", context=ctx)
+            self._log = LogChannel("/events", context=ctx)
+            self._events = foxglove.Channel("/handeye/events", schema=EVENT_SCHEMA, context=ctx)
+            self._samples = foxglove.Channel("/handeye/samples", schema=SAMPLE_SCHEMA, context=ctx)
+            self._result = foxglove.Channel("/handeye/result", schema=RESULT_SCHEMA, context=ctx)
+            self._writer.flush()
+        except (RuntimeError, OSError) as e:
+            self.failed = write_failure(self.path, e)
+            raise RecordingError(self.failed) from e
 
     def _check_open(self) -> None:
         if self._closed:
@@ -253,6 +308,7 @@ class RunRecorder:
     def _json(channel: foxglove.Channel, doc: dict, t_ns: int) -> None:
         channel.log(json.dumps(json_safe(doc), allow_nan=False).encode("utf-8"), log_time=t_ns)
 
+    @_guarded
     def log_event(
         self,
         kind: str,
@@ -282,6 +338,7 @@ class RunRecorder:
             )
             self._writer.flush()
 
+    @_guarded
     def log_frame(
         self,
         index: int,
@@ -365,6 +422,7 @@ class RunRecorder:
             self._json(self._samples, sample, t)
             self._writer.flush()
 
+    @_guarded
     def log_transforms(
         self, transforms: dict[tuple[str, str], np.ndarray], t_ns: int | None = None
     ) -> None:
@@ -378,6 +436,7 @@ class RunRecorder:
             self._tf.log(msg, log_time=t)
             self._writer.flush()
 
+    @_guarded
     def log_result(self, result: dict, t_ns: int | None = None) -> None:
         """The result JSON on ``/handeye/result`` (NaN/inf are written as null)."""
         t = time.time_ns() if t_ns is None else int(t_ns)
@@ -392,7 +451,15 @@ class RunRecorder:
             if self._closed:
                 return
             self._closed = True
-            self._writer.close()
+            if self.failed is not None:  # nothing more can be written
+                with contextlib.suppress(RuntimeError):
+                    self._writer.close()  # refuses at once; the file ends at the last record
+                return
+            try:
+                self._writer.close()
+            except RuntimeError as e:
+                self.failed = write_failure(self.path, e)
+                raise RecordingError(self.failed) from e
 
     def __enter__(self) -> RunRecorder:
         return self

@@ -24,7 +24,7 @@ from planner.safety import check_configuration
 from service.camera.base import Camera, CameraError, Frame, check_frame
 from service.config import CellConfig
 from service.formats import transform_formats
-from service.log.recording import RunRecorder
+from service.log.recording import RecordingError, RunRecorder
 from service.robot.base import ProtectiveStop, Robot, RobotError
 from service.run.cell import GuessErrors, envelope_of, intrinsics_of, plan_request, solve_options
 from service.run.events import Event, EventSink
@@ -172,7 +172,7 @@ class _Run:
     def emit(self, kind: str, message: str, level: str = "info", **data) -> None:
         data.setdefault("step", self.step)
         ev = Event(kind=kind, message=message, data=data)
-        if self.recorder is not None:
+        if self.recorder is not None and self.recorder.failed is None:
             self.recorder.log_event(kind, message, level=level, data=data)
         self.emit_sink(ev)
 
@@ -508,7 +508,7 @@ class _Run:
                   f"stop on the pendant before the next run"
             return self._fail(msg, mcap_path, plan_json)
         except (RobotError, CameraError, CalibrationError, PlanningError, SimCellError,
-                ValueError) as e:
+                ValueError, RecordingError) as e:
             self._stop_robot()
             return self._fail(f"{self.step}: {e}", mcap_path, plan_json)
         except Exception as e:  # noqa: BLE001 - a run must end with a state, whatever broke

@@ -3,9 +3,12 @@ loopback address, its event stream, and what ``/proc`` says about the server pro
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import resource
 import signal
+import subprocess
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -145,3 +148,154 @@ def kill_only(server: LiveServer, sig: int = signal.SIGKILL) -> None:
     """Signal the server process alone (not its process group: its children must cope)."""
     assert server.proc is not None
     os.kill(server.proc.pid, sig)
+
+
+# a size-limited output area -------------------------------------------------------
+
+
+class SizeLimitedArea:
+    """``path`` holding at most ``size_bytes``: a tmpfs mounted there when the system lets
+    us (root), else a file size limit (``RLIMIT_FSIZE``) on processes started inside
+    :meth:`limit_children` (CPython ignores SIGXFSZ, so a write past it fails with EFBIG).
+
+    ``kind`` says which: ``"tmpfs"`` (writes fail with ENOSPC) or ``"rlimit"``.
+    """
+
+    def __init__(self, path: Path, size_bytes: int):
+        self.path = Path(path)
+        self.size_bytes = int(size_bytes)
+        self.path.mkdir(parents=True, exist_ok=True)
+        self.kind = "rlimit"
+        if os.geteuid() == 0:
+            done = subprocess.run(
+                ["mount", "-t", "tmpfs", "-o", f"size={self.size_bytes}", "tmpfs", str(self.path)],
+                capture_output=True, text=True,
+            )
+            if done.returncode == 0:
+                self.kind = "tmpfs"
+
+    @contextlib.contextmanager
+    def limit_children(self):
+        """Processes started in this block cannot write files past the limit (rlimit kind)."""
+        if self.kind != "rlimit":
+            yield
+            return
+        old = resource.getrlimit(resource.RLIMIT_FSIZE)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (self.size_bytes, old[1]))
+        try:
+            yield
+        finally:
+            resource.setrlimit(resource.RLIMIT_FSIZE, old)
+
+    def close(self) -> None:
+        if self.kind == "tmpfs":
+            subprocess.run(["umount", "-l", str(self.path)], capture_output=True)
+            self.kind = "closed"
+
+
+# soak and load ------------------------------------------------------------------------
+
+
+@dataclass
+class SoakRow:
+    """One run of a soak: how it ended, how long it took [s], the server's resources after."""
+
+    run: int
+    state: str
+    run_s: float
+    stats: ProcStats
+    children: list[str]
+
+
+def job_run_s(job: dict) -> float:
+    """The run's duration [s] as the server recorded it (started to finished)."""
+    from datetime import datetime
+
+    start, end = (datetime.fromisoformat(job[k]) for k in ("started_at", "finished_at"))
+    return (end - start).total_seconds()
+
+
+RUN_CHILDREN = ("service.sim", "spawn_main")  # the simulated controller, the ur_rtde worker
+
+
+def run_children(pid: int) -> list[str]:
+    """Children of ``pid`` that a run starts and must end (not multiprocessing's resource
+    tracker, which lives as long as the server)."""
+    return [c for c in children_of(pid).values() if any(m in c for m in RUN_CHILDREN)]
+
+
+def soak(server: LiveServer, n_runs: int, on_row=None, **body) -> list[SoakRow]:
+    """``n_runs`` consecutive runs, each followed to its end; the server's resources after
+    each (the children it started are given a moment to be reaped)."""
+    rows = []
+    for k in range(1, n_runs + 1):
+        job = run_to_end(server, **body)
+        deadline = time.monotonic() + 10.0
+        while run_children(server.proc.pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        row = SoakRow(k, job["state"], job_run_s(job), proc_stats(server.proc.pid),
+                      sorted(children_of(server.proc.pid).values()))
+        rows.append(row)
+        if on_row:
+            on_row(row)
+    return rows
+
+
+@dataclass
+class LoadResult:
+    """A run watched by concurrent readers."""
+
+    job: dict
+    readers: int
+    requests: int
+    errors: list[str]
+    ends: list[dict]
+
+
+def watched_run(server: LiveServer, n_readers: int, **body) -> LoadResult:
+    """Start a run and let ``n_readers`` clients watch it at once: the even ones follow its
+    event stream to ``end``, the odd ones poll its record, the job list and ``/transform``."""
+    import threading
+
+    job_id = start_run(server, **body)
+    errors: list[str] = []
+    ends: list[dict] = []
+    counts = [0] * n_readers
+    lock = threading.Lock()
+    done = threading.Event()
+
+    def stream(k: int) -> None:
+        try:
+            events = sse_until(f"{server.url}/calibrations/{job_id}/events")
+            counts[k] += 1
+            with lock:
+                ends.append(events[-1][1] if events and events[-1][0] == "end" else {})
+        except Exception as e:  # noqa: BLE001 - every failure is counted
+            with lock:
+                errors.append(f"stream {k}: {type(e).__name__}: {e}")
+
+    def poll(k: int) -> None:
+        with httpx.Client(base_url=server.url, timeout=30) as client:
+            while not done.is_set():
+                for path in (f"/calibrations/{job_id}", "/calibrations?limit=5", "/transform"):
+                    try:
+                        r = client.get(path)
+                        counts[k] += 1
+                        if r.status_code >= 400 and not (path == "/transform"
+                                                         and r.status_code == 404):
+                            with lock:
+                                errors.append(f"poll {k}: {path} -> {r.status_code}")
+                    except httpx.HTTPError as e:
+                        with lock:
+                            errors.append(f"poll {k}: {path}: {type(e).__name__}: {e}")
+                done.wait(0.2)
+
+    threads = [threading.Thread(target=stream if k % 2 == 0 else poll, args=(k,), daemon=True)
+               for k in range(n_readers)]
+    for t in threads:
+        t.start()
+    job = wait_state(server, job_id, ("succeeded", "failed", "cancelled", "interrupted"))
+    done.set()
+    for t in threads:
+        t.join(60)
+    return LoadResult(job, n_readers, sum(counts), errors, ends)
