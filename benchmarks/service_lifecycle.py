@@ -67,13 +67,13 @@ def run_soak(tmp: Path, n_runs: int, body: dict, time_scale: float) -> None:
         server.stop()
 
 
-def run_load(tmp: Path, n_readers: int, body: dict, time_scale: float) -> None:
+def run_load(tmp: Path, n_readers: int, body: dict, time_scale: float, poll_s: float) -> None:
     server = LiveServer(write_cell_yaml(tmp / "load", time_scale=time_scale)).start()
     try:
         print(f"\n## load: {n_readers} concurrent readers during a run {body or ''}, "
-              f"time scale {time_scale}")
+              f"pollers every {poll_s} s, time scale {time_scale}")
         plain = run_to_end(server, **body)
-        watched = watched_run(server, n_readers, **body)
+        watched = watched_run(server, n_readers, poll_s=poll_s, **body)
         t0, t1 = job_run_s(plain), job_run_s(watched.job)
         print(f"{'run':>10} {'state':>10} {'run_s':>7} {'readers':>8} {'requests':>9} "
               f"{'errors':>7}")
@@ -115,6 +115,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--soak", type=int, default=0, metavar="N", help="consecutive runs")
     ap.add_argument("--readers", type=int, default=0, metavar="R", help="concurrent readers")
+    ap.add_argument("--poll-s", type=float, default=0.2,
+                    help="how often each polling reader asks for the job, list, transform [s]")
     ap.add_argument("--disk-full", action="store_true", help="a run on a full output area")
     ap.add_argument("--disk-mib", type=float, default=3.0, help="size of that area [MiB]")
     ap.add_argument("--n-poses", type=int, default=None,
@@ -129,7 +131,7 @@ def main() -> int:
         if args.soak:
             run_soak(Path(tmp), args.soak, body, args.time_scale)
         if args.readers:
-            run_load(Path(tmp), args.readers, body, args.time_scale)
+            run_load(Path(tmp), args.readers, body, args.time_scale, args.poll_s)
         if args.disk_full:
             run_disk_full(Path(tmp), args.disk_mib, body, args.time_scale)
     return 0

@@ -26,6 +26,7 @@ def write_cell_yaml(tmp_path: Path, *, time_scale: float = 20.0, name: str = "ce
                     **sections: dict) -> Path:
     """configs/sim.yaml with its database and runs under ``tmp_path`` and the simulated
     controller on a free loopback address; ``sections`` update top-level sections."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
     doc = sim_doc(tmp_path)
     doc["robot"]["host"] = free_loopback_host()
     doc["sim"]["time_scale"] = time_scale
@@ -252,9 +253,10 @@ class LoadResult:
     ends: list[dict]
 
 
-def watched_run(server: LiveServer, n_readers: int, **body) -> LoadResult:
+def watched_run(server: LiveServer, n_readers: int, poll_s: float = 0.2, **body) -> LoadResult:
     """Start a run and let ``n_readers`` clients watch it at once: the even ones follow its
-    event stream to ``end``, the odd ones poll its record, the job list and ``/transform``."""
+    event stream to ``end``, the odd ones poll its record, the job list and ``/transform``
+    every ``poll_s`` seconds."""
     import threading
 
     job_id = start_run(server, **body)
@@ -288,7 +290,7 @@ def watched_run(server: LiveServer, n_readers: int, **body) -> LoadResult:
                     except httpx.HTTPError as e:
                         with lock:
                             errors.append(f"poll {k}: {path}: {type(e).__name__}: {e}")
-                done.wait(0.2)
+                done.wait(poll_s)
 
     threads = [threading.Thread(target=stream if k % 2 == 0 else poll, args=(k,), daemon=True)
                for k in range(n_readers)]
