@@ -67,7 +67,12 @@ from service.api.auth import first_start_notice, resolve_token
 from service.api.errors import validation_error_handler
 from service.api.files import NOT_A_RUN_LOG, NotARunLogError, check_upload_name, resolve_run_log
 from service.api.guard import GuardPolicy, HostGuard, RequestGuard
-from service.api.jobs import JobManager, NoActiveTransformError, RobotBusyError
+from service.api.jobs import (
+    JobManager,
+    NoActiveTransformError,
+    RobotBusyError,
+    ServiceStoppingError,
+)
 from service.api.metrics import CONTENT_TYPE, render_metrics
 from service.api.origins import bound_host_names, is_loopback
 from service.api.plots import drift_svg
@@ -89,6 +94,7 @@ SSE_POLL_S = 0.05
 MAX_EVENT_ID = 2**63 - 1  # SQLite's largest row id
 SSE_HEARTBEAT_S = 15.0
 CANCEL_WAIT_S = 10.0
+SSE_STOP_WAIT_S = 3.0
 
 
 def _version() -> str:
@@ -191,6 +197,16 @@ class ScheduleOut(BaseModel):
     skips: int
     created_at: str | None
     updated_at: str | None
+    queued_due_at: str | None = Field(
+        None, description="a due run waits for the robot: the time it came due")
+
+
+class ScheduleHistoryOut(BaseModel):
+    due_at: str | None
+    at: str | None
+    outcome: Literal["started", "queued", "skipped", "dropped"]
+    job_id: str | None
+    note: str
 
 
 class HealthOut(BaseModel):
@@ -422,7 +438,8 @@ def create_app(
     @secured.post(
         "/calibrations", status_code=202, response_model=StartResponse,
         tags=["calibrations"],
-        responses={409: {"description": "a job already drives the robot, or nothing to verify"}},
+        responses={409: {"description": "a job already drives the robot, or nothing to verify"},
+                   503: {"description": "the service is stopping"}},
     )
     def start_calibration(
         response: Response, body: Annotated[StartRequest | None, Body()] = None,
@@ -436,6 +453,8 @@ def create_app(
             return JSONResponse({"detail": str(e), "job_id": e.job_id}, status_code=409)
         except NoActiveTransformError as e:
             raise HTTPException(409, str(e)) from None
+        except ServiceStoppingError as e:
+            raise HTTPException(503, str(e)) from None
         response.headers["Location"] = f"/calibrations/{job_id}"
         return {"id": job_id, "state": "queued"}
 
@@ -712,6 +731,18 @@ def create_app(
         """Create or replace a schedule. ``verify`` checks drift; ``recalibrate`` calibrates."""
         return scheduler.put(name, body.cron, body.mode, body.enabled)
 
+    @app.get("/schedules/{name}/history", response_model=list[ScheduleHistoryOut],
+             tags=["schedules"],
+             responses={404: {"description": "unknown schedule"}, **read_responses})
+    def schedule_history(
+        name: ScheduleName, authed: Reader, limit: Annotated[int, Query(ge=1, le=500)] = 100,
+    ) -> Any:
+        """What the schedule's due times led to, newest first: started, queued (the robot
+        was busy), skipped (already queued, queue full, nothing to verify) or dropped."""
+        if scheduler.get(name) is None:
+            raise HTTPException(404, f"no schedule {name!r}")
+        return scheduler.history(name, limit)
+
     @secured.delete("/schedules/{name}", status_code=204, tags=["schedules"],
                     responses={404: {"description": "unknown schedule"}})
     def delete_schedule(name: ScheduleName) -> Response:
@@ -819,7 +850,10 @@ def _sse_frame(kind: str, data: dict, event_id: int | None = None) -> str:
 
 async def _sse(store: Store, jobs: JobManager, job_id: str, after: int,
                view: Callable[[dict], dict] = lambda d: d) -> AsyncIterator[str]:
+    """The stream of one job; when the service stops, ``end`` once the job has ended (or
+    after ``SSE_STOP_WAIT_S``, within uvicorn's graceful drain)."""
     last_beat = time.monotonic()
+    stop_deadline: float | None = None
     while True:
         seen = jobs.changes
         job = store.get_job(job_id)
@@ -833,8 +867,14 @@ async def _sse(store: Store, jobs: JobManager, job_id: str, after: int,
                 "error": job["error"] if job else None,
             }))
             return
+        if jobs.stopping:
+            stop_deadline = stop_deadline or time.monotonic() + SSE_STOP_WAIT_S
+            if time.monotonic() > stop_deadline:
+                yield _sse_frame("end", {"id": job_id, "state": job["state"],
+                                         "error": f"{jobs.stopping}; the job is still stopping"})
+                return
         waited = 0.0
-        while jobs.changes == seen and waited < 1.0:
+        while jobs.changes == seen and waited < 1.0 and not (jobs.stopping and waited > 0.2):
             await asyncio.sleep(SSE_POLL_S)
             waited += SSE_POLL_S
         if time.monotonic() - last_beat > SSE_HEARTBEAT_S:
@@ -868,5 +908,23 @@ def serve(config_path: str, host: str = "127.0.0.1", port: int = 8000) -> int:
         return 2
     if app.state.api_token.created:
         print(first_start_notice(app.state.api_token), file=sys.stderr, flush=True)
-    uvicorn.run(app, host=host, port=port, log_level="info", timeout_graceful_shutdown=5)
+    _end_stale_children(config)
+    _run_stop_first(app, uvicorn.Config(app, host=host, port=port, log_level="info",
+                                        timeout_graceful_shutdown=5))
     return 0
+
+
+def _run_stop_first(app: FastAPI, config: Any) -> None:
+    """uvicorn's ``run``, with SIGTERM / SIGINT stopping the arm before the drain."""
+    from service.api.shutdown import StopFirstServer
+
+    StopFirstServer(config, app).run()
+
+
+def _end_stale_children(config: CellConfig) -> None:
+    """Record this service's children; end those a killed predecessor left running."""
+    from service.procs import start_service_registry
+
+    for r in start_service_registry(config.api.db_path):
+        log.warning("ended a stale %s (pid %s) of the service pid %s", r.get("role"),
+                    r.get("pid"), (r.get("owner") or {}).get("pid"))

@@ -12,6 +12,7 @@ configured thresholds, then flags it or starts a recalibration
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 import traceback
@@ -28,7 +29,12 @@ log = logging.getLogger("handeye.jobs")
 
 Runner = Callable[..., Any]
 MODES = ("calibrate", "verify", "dry_run")
-INTERRUPTED_REASON = "the service stopped while this job was running"
+INTERRUPTED_REASON = "service stopped during the run"
+
+
+def interrupted_reason(service_pid: int | None) -> str:
+    """Why a job left running by a service process that is gone was closed."""
+    return INTERRUPTED_REASON + (f" (pid {service_pid})" if service_pid else "")
 
 
 class RobotBusyError(RuntimeError):
@@ -41,6 +47,10 @@ class RobotBusyError(RuntimeError):
 
 class NoActiveTransformError(RuntimeError):
     """A verify run needs an active transform to check."""
+
+
+class ServiceStoppingError(RuntimeError):
+    """The service is stopping: no new run starts."""
 
 
 def _default_runner() -> Runner:
@@ -101,6 +111,7 @@ class JobManager:
         self._frame_seq: dict[str, int] = {}
         self._approvals: dict[str, threading.Event] = {}
         self.changes = 0
+        self.stopping: str | None = None
 
     # queries ------------------------------------------------------------------
 
@@ -132,18 +143,22 @@ class JobManager:
     def recover(self) -> list[str]:
         """Mark the jobs a dead process left queued/running ``interrupted``; their ids.
 
-        Each keeps the newest MCAP log found in its output folder.
+        Each carries the reason with the pid of the service process that ran it
+        and keeps the newest MCAP log found in its output folder.
         """
         ids = self.store.mark_interrupted(self.clock(), INTERRUPTED_REASON)
         for job_id in ids:
             job = self.store.get_job(job_id)
-            out_dir = (job["options"] or {}).get("out_dir") if job else None
+            options = (job["options"] or {}) if job else {}
+            reason = interrupted_reason(options.get("service_pid"))
+            out_dir = options.get("out_dir")
             logs = sorted(Path(out_dir).glob("*.mcap"), key=lambda p: p.stat().st_mtime) if (
                 out_dir and Path(out_dir).is_dir()
             ) else []
+            self.store.update_job(job_id, error=reason)
             if logs and not job["mcap_path"]:
                 self.store.update_job(job_id, mcap_path=str(logs[-1]))
-            self._emit(job_id, "error", INTERRUPTED_REASON)
+            self._emit(job_id, "error", reason)
             log.warning("job %s was interrupted by a stop of the service", job_id)
         return ids
 
@@ -192,12 +207,15 @@ class JobManager:
             if n_poses is None:
                 n_poses = self.config.api.verify.n_poses
         with self._lock:
+            if self.stopping:
+                raise ServiceStoppingError(f"{self.stopping}: no new run starts")
             if self._active_id is not None:
                 raise RobotBusyError(self._active_id)
             job_id = uuid.uuid4().hex
             options = {
                 "mode": mode, "n_poses": n_poses, "speed_scale": speed_scale,
                 "out_dir": str(Path(self.config.output.dir) / job_id),
+                "service_pid": os.getpid(),
             }
             if confirm:
                 options["confirm"] = True
@@ -218,6 +236,8 @@ class JobManager:
             )
             self._threads[job_id] = thread
             self.changes += 1
+            if self.stopping:  # halted while this job was being created
+                cancel.set()
         thread.start()
         return job_id
 
@@ -240,6 +260,17 @@ class JobManager:
                     break
                 self._done.wait(left)
         return self.store.get_job(job_id)
+
+    def halt(self, reason: str) -> None:
+        """Stop at once: refuse new runs and cancel every job (its run stops the arm).
+
+        Safe to call from a signal handler: it takes no lock and writes nothing;
+        the jobs record ``cancelled`` with ``reason`` as they end.
+        """
+        self.stopping = reason
+        for event in list(self._cancel.values()):
+            event.set()
+        self.changes += 1
 
     def shutdown(self, timeout_s: float = 10.0) -> None:
         """Cancel the running job (the arm stops) and wait for it to end."""
@@ -329,6 +360,8 @@ class JobManager:
         }
         if cancel.is_set() and outcome.state == "failed":
             fields.update(state="cancelled", error=f"cancelled by the operator ({outcome.error})")
+        if cancel.is_set() and self.stopping and fields["state"] == "cancelled":
+            fields["error"] = f"{self.stopping}; the arm was stopped ({outcome.error})"
         if outcome.mcap_path:
             fields["mcap_path"] = str(outcome.mcap_path)
         drift_exceeded = False

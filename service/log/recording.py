@@ -36,12 +36,20 @@ lose precision in every JavaScript reader), absent values are omitted rather
 than null, and points are objects (``{x, y}``), so that Foxglove's JSON-schema
 parser accepts every channel. ``docs/foxglove-layout.json`` opens a run with
 the image and its annotations, the 3D scene, the joint plot and the events.
+
+A write that fails (the output area full, a file size limit) raises
+:class:`RecordingError` saying so; the recorder then refuses every further
+write with the same error and writes nothing more, so the file keeps every
+record finished before the failure (read it with :mod:`service.log.logreader`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import json
 import math
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -308,6 +316,46 @@ def encode_png(image: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+class RecordingError(RuntimeError):
+    """The run log could not be written (the output area is full, or the file cannot grow)."""
+
+
+LOW_SPACE_BYTES = 1 << 20
+
+
+def write_failure(path: Path, error: BaseException) -> str:
+    """Why writing ``path`` failed, for the operator: a full output area named as such."""
+    try:
+        st = os.statvfs(path.parent)
+        free = st.f_bavail * st.f_frsize
+    except OSError:
+        free = None
+    if free is not None and free < LOW_SPACE_BYTES:
+        return (f"cannot write the run log {path}: the output area {path.parent} is full "
+                f"({free} bytes free); the log keeps what was written before")
+    why = getattr(error, "strerror", None) or str(error)
+    return (f"cannot write the run log {path} (disk full or a file size limit?): {why}; "
+            "the log keeps what was written before")
+
+
+def _guarded(method):
+    """Turn a failed write into :class:`RecordingError`; after one, refuse every write."""
+
+    @functools.wraps(method)
+    def wrapper(self: RunRecorder, *args: Any, **kwargs: Any) -> Any:
+        if self.failed is not None:
+            raise RecordingError(self.failed)
+        try:
+            return method(self, *args, **kwargs)
+        except (RuntimeError, OSError) as e:
+            if self._closed:
+                raise
+            self.failed = write_failure(self.path, e)
+            raise RecordingError(self.failed) from e
+
+    return wrapper
+
+
 DETECTED_RGBA = (0.1, 0.9, 0.2, 1.0)
 REPROJECTED_RGBA = (1.0, 0.2, 0.8, 1.0)
 REJECTED_RGBA = (1.0, 0.25, 0.2, 1.0)
@@ -412,30 +460,37 @@ class RunRecorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
         self._closed = False
-        self.context = foxglove.Context()
-        options = MCAPWriteOptions(compression=MCAPCompression.Lz4, chunk_size=CHUNK_SIZE_BYTES)
-        self._writer = foxglove.open_mcap(self.path, context=self.context, writer_options=options)
-        now = time.time_ns()
-        config_text = redact_yaml_text(str(config_text))
-        meta = {str(k): str(v) for k, v in redact(dict(metadata or {})).items()}
-        meta.update(software_version=str(software_version), config_yaml=config_text)
-        self._writer.write_metadata(RUN_METADATA, meta)
-        self._writer.attach(
-            log_time=now, create_time=now, name=CONFIG_ATTACHMENT,
-            media_type="application/yaml", data=config_text.encode("utf-8"),
-        )
-        ctx = self.context
-        self._image = CompressedImageChannel("/camera/image", context=ctx)
-        self._calibration = CameraCalibrationChannel("/camera/calibration", context=ctx)
-        self._joints = JointStatesChannel("/robot/joint_states", context=ctx)
-        self._tf = FrameTransformsChannel("/tf", context=ctx)
-        self._log = LogChannel("/events", context=ctx)
-        self._annotations = ImageAnnotationsChannel("/camera/annotations", context=ctx)
-        self._servers: list[foxglove.WebSocketServer] = []
-        self._events = foxglove.Channel("/handeye/events", schema=EVENT_SCHEMA, context=ctx)
-        self._samples = foxglove.Channel("/handeye/samples", schema=SAMPLE_SCHEMA, context=ctx)
-        self._result = foxglove.Channel("/handeye/result", schema=RESULT_SCHEMA, context=ctx)
-        self._writer.flush()
+        self.failed: str | None = None
+        try:
+            self.context = foxglove.Context()
+            options = MCAPWriteOptions(compression=MCAPCompression.Lz4, chunk_size=CHUNK_SIZE_BYTES)
+            self._writer = foxglove.open_mcap(
+                self.path, context=self.context, writer_options=options
+            )
+            now = time.time_ns()
+            config_text = redact_yaml_text(str(config_text))
+            meta = {str(k): str(v) for k, v in redact(dict(metadata or {})).items()}
+            meta.update(software_version=str(software_version), config_yaml=config_text)
+            self._writer.write_metadata(RUN_METADATA, meta)
+            self._writer.attach(
+                log_time=now, create_time=now, name=CONFIG_ATTACHMENT,
+                media_type="application/yaml", data=config_text.encode("utf-8"),
+            )
+            ctx = self.context
+            self._image = CompressedImageChannel("/camera/image", context=ctx)
+            self._calibration = CameraCalibrationChannel("/camera/calibration", context=ctx)
+            self._joints = JointStatesChannel("/robot/joint_states", context=ctx)
+            self._tf = FrameTransformsChannel("/tf", context=ctx)
+            self._log = LogChannel("/events", context=ctx)
+            self._annotations = ImageAnnotationsChannel("/camera/annotations", context=ctx)
+            self._servers: list[foxglove.WebSocketServer] = []
+            self._events = foxglove.Channel("/handeye/events", schema=EVENT_SCHEMA, context=ctx)
+            self._samples = foxglove.Channel("/handeye/samples", schema=SAMPLE_SCHEMA, context=ctx)
+            self._result = foxglove.Channel("/handeye/result", schema=RESULT_SCHEMA, context=ctx)
+            self._writer.flush()
+        except (RuntimeError, OSError) as e:
+            self.failed = write_failure(self.path, e)
+            raise RecordingError(self.failed) from e
 
     def _check_open(self) -> None:
         if self._closed:
@@ -445,6 +500,7 @@ class RunRecorder:
     def _json(channel: foxglove.Channel, doc: dict, t_ns: int) -> None:
         channel.log(json.dumps(json_safe(doc), allow_nan=False).encode("utf-8"), log_time=t_ns)
 
+    @_guarded
     def log_event(
         self,
         kind: str,
@@ -476,6 +532,7 @@ class RunRecorder:
             )
             self._writer.flush()
 
+    @_guarded
     def log_frame(
         self,
         index: int,
@@ -563,6 +620,7 @@ class RunRecorder:
             self._json(self._samples, sample, t)
             self._writer.flush()
 
+    @_guarded
     def log_reprojections(self, frames: list[FrameReprojection]) -> None:
         """After the solve: each frame's detected and reprojected corners on
         ``/camera/annotations``, stamped with the frame's capture time so
@@ -589,6 +647,7 @@ class RunRecorder:
         self._servers.append(server)
         return server
 
+    @_guarded
     def log_transforms(
         self, transforms: dict[tuple[str, str], np.ndarray], t_ns: int | None = None
     ) -> None:
@@ -602,6 +661,7 @@ class RunRecorder:
             self._tf.log(msg, log_time=t)
             self._writer.flush()
 
+    @_guarded
     def log_result(self, result: dict, t_ns: int | None = None) -> None:
         """The result JSON on ``/handeye/result`` (NaN/inf are written as null)."""
         t = time.time_ns() if t_ns is None else int(t_ns)
@@ -619,7 +679,15 @@ class RunRecorder:
             for server in self._servers:
                 server.stop()
             self._servers.clear()
-            self._writer.close()
+            if self.failed is not None:  # nothing more can be written
+                with contextlib.suppress(RuntimeError):
+                    self._writer.close()  # refuses at once; the file ends at the last record
+                return
+            try:
+                self._writer.close()
+            except RuntimeError as e:
+                self.failed = write_failure(self.path, e)
+                raise RecordingError(self.failed) from e
 
     def __enter__(self) -> RunRecorder:
         return self

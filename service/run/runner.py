@@ -26,7 +26,7 @@ from planner.safety import check_configuration
 from service.camera.base import Camera, CameraError, Frame, check_frame
 from service.config import CellConfig
 from service.formats import ros_frames_from_config, transform_formats
-from service.log.recording import FrameReprojection, RunRecorder
+from service.log.recording import FrameReprojection, RecordingError, RunRecorder
 from service.robot.base import ProtectiveStop, Robot, RobotError
 from service.run.acceptance import judge as judge_acceptance
 from service.run.cell import (
@@ -197,7 +197,7 @@ class _Run:
     def emit(self, kind: str, message: str, level: str = "info", **data) -> None:
         data.setdefault("step", self.step)
         ev = Event(kind=kind, message=message, data=data)
-        if self.recorder is not None:
+        if self.recorder is not None and self.recorder.failed is None:
             self.recorder.log_event(kind, message, level=level, data=data)
         self.emit_sink(ev)
 
@@ -625,7 +625,7 @@ class _Run:
             msg = f"protective stop during {self.step}: {e}; the arm is stopped, clear the " \
                   f"stop on the pendant before the next run"
             return self._fail(msg, mcap_path, plan_json, "fault")
-        except (RobotError, CameraError, CalibrationError, SimCellError) as e:
+        except (RobotError, CameraError, CalibrationError, SimCellError, RecordingError) as e:
             self._stop_robot()
             msg = f"{self.step}: {e}"
             return self._fail(f"{msg}; {self.end_in_safe_state()}", mcap_path, plan_json, "fault")

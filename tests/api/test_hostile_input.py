@@ -49,7 +49,7 @@ def test_a_cron_that_never_fires_is_422_naming_cron(served, cron):
     r = served.http.put("/schedules/x", json={"cron": cron})
     assert r.status_code == 422
     assert field_of(r) == ["body", "cron"]
-    assert "never fires" in r.json()["detail"][0]["msg"]
+    assert "never comes due" in r.json()["detail"][0]["msg"]
     assert served.http.get("/schedules").json() == []
 
 
