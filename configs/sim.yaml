@@ -11,7 +11,7 @@ robot:
   home_joints_rad: [-1.5707963, -1.7, 1.9, -0.2, 1.5707963, 0.0]
   speed_rad_s: 1.05          # moveJ joint speed before speed_scale
   accel_rad_s2: 1.4
-  speed_scale: 0.5           # 0..1, applied to speed and acceleration
+  speed_scale: 0.5           # (0, 1], applied once (by the driver) to the joint speed
   settle_s: 0.2
   timeout_s: 20.0
   absolute_accuracy_mm: 0.3  # 1 sigma, added to the reported uncertainty (the simulated arm's

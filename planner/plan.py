@@ -27,6 +27,7 @@ from planner.candidates import (
 )
 from planner.kinematics import branch_of, fk, joint_travel_time_s
 from planner.models import URModel
+from planner.motion import commanded_joint_motion, path_duration_s
 from planner.ordering import order_tour, plan_window, sequence_joints, travel_time_matrix
 from planner.safety import Envelope, check_configuration, check_path
 from planner.selection import (
@@ -80,6 +81,10 @@ class PlanRequest:
     pixel_noise_px : corner noise, 1 sigma per coordinate [px].
     robot_rot_noise_rad, robot_trans_noise_m : flange pose noise, 1 sigma per axis.
     speed_scale : fraction of the joint speed limits used for travel times.
+    speed_rad_s, accel_rad_s2 : the ``moveJ`` speed (before ``speed_scale``) and
+        acceleration the run commands; given a speed, ``travel_time_s`` uses the
+        controller's motion-time model (:mod:`planner.motion`), else the joint
+        limits times ``speed_scale``.
     seed : random seed of the candidate sampling.
     X_guess_rot_err_deg, X_guess_trans_err_m : how far off ``X_guess`` may be
         (rotation angle, origin offset) while the target must stay in view.
@@ -106,6 +111,8 @@ class PlanRequest:
     robot_rot_noise_rad: float = 2e-4
     robot_trans_noise_m: float = 2e-4
     speed_scale: float = 0.5
+    speed_rad_s: float | None = None
+    accel_rad_s2: float = 1.4
     seed: int = 0
     X_guess_rot_err_deg: float = 5.0
     X_guess_trans_err_m: float = 0.05
@@ -186,6 +193,17 @@ class Plan:
             "candidates_considered": int(self.candidates_considered),
             "candidates_feasible": int(self.candidates_feasible),
         }
+
+
+def _travel_time_s(request: PlanRequest, path: Array) -> float:
+    """Arm time [s] of the moveJ legs along ``path`` (slider at 100 %)."""
+    if request.speed_rad_s is None:
+        return float(sum(
+            joint_travel_time_s(request.model, path[k], path[k + 1], request.speed_scale)
+            for k in range(len(path) - 1)
+        ))  # fmt: skip
+    v, a = commanded_joint_motion(request.speed_rad_s, request.accel_rad_s2, request.speed_scale)
+    return path_duration_s(request.model, path, v, a)
 
 
 def request_information(request: PlanRequest, jac: StationJacobians) -> Array:
@@ -358,10 +376,7 @@ def plan_poses(request: PlanRequest) -> Plan:
     selected = d_optimal(factors, request.n_poses, prior)
     order, q_run, notes = _order_safely(request, cands, selected, factors, prior)
     path = np.vstack([request.q_home, q_run, request.q_home])
-    travel = sum(
-        joint_travel_time_s(request.model, path[k], path[k + 1], request.speed_scale)
-        for k in range(len(path) - 1)
-    )
+    travel = _travel_time_s(request, path)
     poses = [
         PlannedPose(
             joints=q,

@@ -62,6 +62,18 @@ ROBOT_PRIOR_CHOICES: dict[str, dict] = {
 }
 
 
+def _speed_scale(text: str) -> float:
+    """An argparse type: a speed scale in (0, 1]."""
+    from planner.motion import check_speed_scale
+
+    try:
+        return check_speed_scale(float(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"must be a fraction of full speed in (0, 1], got {text!r}"
+        ) from None
+
+
 def _non_negative(text: str) -> float:
     """An argparse type: a finite number >= 0."""
     try:
@@ -335,7 +347,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--dry-run", action="store_true",
                    help="check the cell and plan, without moving the arm")
     s.add_argument("--n-poses", type=int, default=None, help="override plan.n_poses")
-    s.add_argument("--speed-scale", type=float, default=None, help="override robot.speed_scale")
+    s.add_argument("--speed-scale", type=_speed_scale, default=None,
+                   help="override robot.speed_scale (in (0, 1])")
     s.add_argument("--preview", metavar="FILE.png", help="write the plan's preview image")
     s.set_defaults(func=cmd_calibrate)
 

@@ -54,6 +54,8 @@ class RobotConfig(_Strict):
     absolute_accuracy_mm: float = Field(0.3, ge=0, le=20)
     absolute_accuracy_deg: float = Field(0.03, ge=0, le=5)
     pose_repeatability_mm: float = Field(0.03, ge=0, le=5)
+    payload_kg: float | None = Field(None, ge=0, le=50)
+    payload_cog_m: Vec3 | None = None
 
     @field_validator("model")
     @classmethod

@@ -16,7 +16,8 @@ the target) and the controller's own safety limits; after it the driver waits
 until the controller reports the arm steady, plus ``settle_s``.
 
 Frames and units: joints in radians, ``T_base_flange`` 4x4 in metres; the
-driver sets a zero TCP offset so ``getActualTCPPose()`` is the flange pose.
+driver never changes the controller's TCP: it reads it (``getTCPOffset``) and
+computes the flange pose from ``getActualTCPPose()``.
 """
 
 from __future__ import annotations
@@ -45,6 +46,8 @@ ROBOT_MODES = {
 }  # fmt: skip
 PROTECTIVE_STOP_BIT = 2
 EMERGENCY_STOP_BIT = 7
+VIOLATION_BIT = 8
+FAULT_BIT = 9
 POLL_S = 0.01
 STOP_DECEL_RAD_S2 = 3.0
 REACHED_TOLERANCE_RAD = 1e-3
@@ -53,6 +56,8 @@ UNLOCK_WAIT_S = 8.0
 BACKOFF_S = (0.3, 0.6, 1.2, 2.0)
 STALE_DATA_S = 0.5
 STATE_LAG_S = 0.3
+KICK_S = 0.02
+WATCHDOG_HZ = 4.0
 
 
 @dataclass
@@ -137,40 +142,68 @@ def check_target(model: URModel, limits: SafetyLimits, q: np.ndarray) -> np.ndar
 def scaled_motion(
     limits: SafetyLimits, speed_rad_s: float, accel_rad_s2: float
 ) -> tuple[float, float]:
-    """Joint speed and acceleration actually commanded: capped, speed scaled."""
-    if not (speed_rad_s > 0.0 and accel_rad_s2 > 0.0):
-        raise RobotError("move refused: speed and acceleration must be positive")
-    speed = min(speed_rad_s, limits.max_speed_rad_s) * limits.speed_scale
-    return speed, min(accel_rad_s2, limits.max_accel_rad_s2)
+    """Joint speed and acceleration actually commanded: capped, speed scaled.
+
+    This is the one place ``speed_scale`` is applied (callers pass the
+    configured, unscaled speed); see :func:`planner.motion.commanded_joint_motion`.
+    """
+    from planner.motion import commanded_joint_motion
+
+    try:
+        return commanded_joint_motion(
+            speed_rad_s, accel_rad_s2, limits.speed_scale,
+            limits.max_speed_rad_s, limits.max_accel_rad_s2,
+        )  # fmt: skip
+    except ValueError as exc:
+        raise RobotError(f"move refused: {exc}") from None
 
 
-def move_duration_s(q_from: np.ndarray, q_to: np.ndarray, speed: float, accel: float) -> float:
-    """Duration [s] of a synchronised trapezoidal joint move (leading joint)."""
-    d = float(np.max(np.abs(np.asarray(q_to) - np.asarray(q_from))))
-    if d >= speed * speed / accel:
-        return d / speed + speed / accel
-    return 2.0 * math.sqrt(d / accel)
+def move_duration_s(
+    q_from: np.ndarray, q_to: np.ndarray, speed: float, accel: float,
+    model: URModel | None = None, slider: float = 1.0,
+) -> float:
+    """Duration [s] of a synchronised trapezoidal joint move (:mod:`planner.motion`)."""
+    from planner.motion import movej_duration_s
+
+    return movej_duration_s(model, q_from, q_to, speed, accel, slider)
 
 
 # ---------------------------------------------------------------- worker side
 
 
-def _worker_main(conn: Any, host: str) -> None:  # pragma: no cover - runs in the worker process
-    """Worker process: owns the ``ur_rtde`` interfaces, answers ``(op, args)`` requests."""
+def _worker_main(  # pragma: no cover - runs in the worker process
+    conn: Any, host: str, read_only: bool = False, watchdog_hz: float = 0.0,
+) -> None:
+    """Worker process: owns the ``ur_rtde`` interfaces, answers ``(op, args)`` requests.
+
+    ``read_only``: only the receive interface and the dashboard are created
+    (nothing is uploaded, nothing is set). Otherwise, with ``watchdog_hz`` > 0,
+    the control script's watchdog is armed and kicked from this loop between
+    requests, so the arm stops when this process dies or hangs.
+    """
     import dashboard_client
     import rtde_control
     import rtde_receive
 
     session: dict[str, Any] = {}
     fresh = {"timestamp": -1.0, "changed": time.monotonic()}
+    kicks = {"armed": False, "last": 0.0}
 
     def require() -> tuple[Any, Any, Any]:
         c, r, d = session.get("c"), session.get("r"), session.get("d")
-        if c is None or r is None:
+        if r is None:
             raise ConnectionError("not connected")
-        if not (c.isConnected() and r.isConnected()):
+        if not r.isConnected() or (c is not None and not c.isConnected()):
             raise ConnectionError("the controller closed the connection")
         return c, r, d
+
+    def control() -> Any:
+        c, _, _ = require()
+        if c is None and not read_only:
+            raise ConnectionError("not connected (no control interface)")
+        if c is None:
+            raise RuntimeError("read-only connection: this driver never takes control")
+        return c
 
     def status() -> dict[str, Any]:
         c, r, _ = require()
@@ -179,53 +212,120 @@ def _worker_main(conn: Any, host: str) -> None:  # pragma: no cover - runs in th
             fresh["timestamp"], fresh["changed"] = stamp, now
         elif now - fresh["changed"] > STALE_DATA_S:
             raise ConnectionError(f"no data from the controller for {now - fresh['changed']:.1f} s")
-        progress = c.getAsyncOperationProgressEx()
-        return {
+        out = {
             "q": list(r.getActualQ()),
             "qd": list(r.getActualQd()),
             "pose": list(r.getActualTCPPose()),
             "safety_status_bits": int(r.getSafetyStatusBits()),
             "robot_mode": int(r.getRobotMode()),
-            "program_running": bool(c.isProgramRunning()),
-            "async_running": bool(progress.isAsyncOperationRunning()),
-            "async_op_id": int(progress.operationId()),
+            "slider": float(r.getTargetSpeedFraction()) * float(r.getSpeedScaling()),
+        }
+        if c is None:
+            out.update(program_running=int(r.getRuntimeState()) == 2, async_running=False,
+                       async_op_id=0)
+            return out
+        progress = c.getAsyncOperationProgressEx()
+        out.update(program_running=bool(c.isProgramRunning()),
+                   async_running=bool(progress.isAsyncOperationRunning()),
+                   async_op_id=int(progress.operationId()))
+        return out
+
+    def controller_state() -> dict[str, Any]:
+        _, r, d = require()
+        try:
+            remote = bool(d.isInRemoteControl())
+        except Exception:  # noqa: BLE001 - old controllers do not answer
+            remote = None
+        try:
+            program_state = str(d.programState()).strip()
+        except Exception:  # noqa: BLE001
+            program_state = ""
+        return {
+            "remote_control": remote,
+            "robot_mode": int(r.getRobotMode()),
+            "safety_mode": int(r.getSafetyMode()),
+            "runtime_state": int(r.getRuntimeState()),
+            "safety_status_bits": int(r.getSafetyStatusBits()),
+            "robot_status_bits": int(r.getRobotStatus()),
+            "program_state": program_state,
+            "speed_slider": float(r.getTargetSpeedFraction()) * float(r.getSpeedScaling()),
+            "payload_kg": float(r.getPayload()),
+            "payload_cog_m": [float(x) for x in r.getPayloadCog()],
         }
 
-    def connect() -> dict[str, Any]:
+    def connect_receive() -> dict[str, Any]:
         session["r"] = rtde_receive.RTDEReceiveInterface(host)
-        session["c"] = rtde_control.RTDEControlInterface(host)
         d = dashboard_client.DashboardClient(host)
         d.connect()
         session["d"] = d
-        c, _, _ = require()
-        if not c.setTcp([0.0] * 6):
-            raise RuntimeError("the controller did not accept a zero TCP offset")
-        return status()
+        return {"state": controller_state(), "status": status()}
+
+    def connect_control(payload: Any) -> dict[str, Any]:
+        c = rtde_control.RTDEControlInterface(host)
+        session["c"] = c
+        require()
+        tcp = [float(x) for x in c.getTCPOffset()]
+        if payload is not None and not c.setPayload(float(payload[0]), list(payload[1])):
+            raise RuntimeError("the controller did not accept the payload")
+        arm_watchdog()
+        return {"tcp_offset": tcp, "status": status()}
+
+    def arm_watchdog() -> bool:
+        if watchdog_hz <= 0.0 or session.get("c") is None:
+            return False
+        if not session["c"].setWatchdog(watchdog_hz):
+            raise RuntimeError("the controller did not accept the watchdog")
+        kicks["armed"], kicks["last"] = True, time.monotonic()
+        return True
+
+    def kick() -> None:
+        c = session.get("c")
+        if kicks["armed"] and c is not None and time.monotonic() - kicks["last"] >= KICK_S:
+            with contextlib.suppress(Exception):
+                c.kickWatchdog()
+            kicks["last"] = time.monotonic()
+
+    def set_payload(mass: float, cog: list[float]) -> bool:
+        return bool(control().setPayload(float(mass), [float(x) for x in cog]))
 
     def reupload() -> bool:
-        c, _, _ = require()
+        c = control()
         if not c.reuploadScript():
             return False
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline:
             if c.isProgramRunning():
+                arm_watchdog()
                 return True
             time.sleep(0.01)
         return False
 
+    def steady_rx() -> bool:
+        _, r, _ = require()
+        return float(np.max(np.abs(r.getActualQd()))) < STILL_RAD_S
+
     ops: dict[str, Callable[..., Any]] = {
-        "connect": connect,
+        "connect_receive": connect_receive,
+        "connect_control": connect_control,
+        "controller_state": controller_state,
         "status": status,
-        "moveJ": lambda q, v, a: require()[0].moveJ(list(q), v, a, True),
-        "stopJ": lambda a: require()[0].stopJ(a, False),
-        "isSteady": lambda: require()[0].isSteady(),
-        "isJointsWithinSafetyLimits": lambda q: require()[0].isJointsWithinSafetyLimits(list(q)),
+        "moveJ": lambda q, v, a: control().moveJ(list(q), v, a, True),
+        "stopJ": lambda a: control().stopJ(a, False),
+        "isSteady": lambda: control().isSteady() if session.get("c") else steady_rx(),
+        "isJointsWithinSafetyLimits": lambda q: control().isJointsWithinSafetyLimits(list(q)),
+        "setPayload": set_payload,
+        "teachMode": lambda: control().teachMode(),
+        "endTeachMode": lambda: control().endTeachMode(),
         "unlock": lambda: require()[2].unlockProtectiveStop(),
         "closeSafetyPopup": lambda: require()[2].closeSafetyPopup(),
         "reupload": reupload,
     }
     while True:
         try:
+            ready = conn.poll(KICK_S)
+            if not ready:
+                kick()
+                continue
             op, args = conn.recv()
         except (EOFError, OSError):
             break
@@ -239,16 +339,19 @@ def _worker_main(conn: Any, host: str) -> None:  # pragma: no cover - runs in th
             conn.send(("connection", str(exc)))
         except Exception as exc:  # noqa: BLE001 - every failure goes back to the driver
             conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        kick()
+    os._exit(0)  # the parent is gone: no more kicks, the controller's watchdog stops the arm
 
 
 class _Worker:
     """Parent-side handle of one worker process."""
 
-    def __init__(self, host: str) -> None:
+    def __init__(self, host: str, read_only: bool = False, watchdog_hz: float = 0.0) -> None:
         ctx = multiprocessing.get_context("spawn")
         self.conn, child = ctx.Pipe()
         self.process = ctx.Process(
-            target=_worker_main, args=(child, host), name="ur-rtde-worker", daemon=True
+            target=_worker_main, args=(child, host, read_only, watchdog_hz),
+            name="ur-rtde-worker", daemon=True,
         )
         self.process.start()
         child.close()
@@ -310,6 +413,23 @@ class URRobot(Robot):
     connect_timeout_s : float, optional
         Longest wait for one connection attempt (it uploads and starts the
         control program) [s]; default ``2 * timeout_s + 5``.
+    read_only : bool
+        Never take control: only the RTDE receive interface and the dashboard
+        are used (no control program is uploaded, nothing is set); moves are
+        refused. For dry runs and ``handeye check``.
+    payload : (mass_kg, cog_m) or None
+        Payload set for the session and the controller's previous one restored
+        on :meth:`close` (None: the payload is left alone).
+    watchdog_hz : float
+        Minimum kick frequency of the control script's watchdog (0: none); the
+        worker kicks it between requests, so the arm stops within
+        ``1 / watchdog_hz`` plus its stopping time when the client dies.
+
+    The controller's TCP is never changed: it is read at connect and the
+    flange pose is computed from the reported TCP pose. Before taking control
+    the controller's readiness (:mod:`service.robot.controller_state`) is read
+    from the receive interface and the dashboard; any failed item refuses the
+    connection with its message and fix.
     """
 
     def __init__(
@@ -321,7 +441,18 @@ class URRobot(Robot):
         settle_s: float = 0.2,
         reconnect_window_s: float = 10.0,
         connect_timeout_s: float | None = None,
+        read_only: bool = False,
+        payload: tuple[float, list[float]] | None = None,
+        watchdog_hz: float = WATCHDOG_HZ,
     ) -> None:
+        self.read_only = read_only
+        self.payload = payload
+        self.watchdog_hz = 0.0 if read_only else watchdog_hz
+        self._saved_payload: tuple[float, list[float]] | None = None
+        self._T_flange_tcp = np.eye(4)
+        self.tcp_offset: list[float] | None = None
+        self.connect_state: Any = None
+        self.restore_error: str | None = None
         self.host = host
         self.model_name = model_name
         self.model = get_model(model_name)
@@ -368,12 +499,42 @@ class URRobot(Robot):
                 raise
 
     def _connect_once(self) -> None:
-        worker = _Worker(self.host)
+        from service.robot.controller_state import ControllerState, blocking, readiness
+        from solver.transforms import invert_transform, pose_to_transform
+
+        worker = _Worker(self.host, self.read_only, self.watchdog_hz)
         try:
-            st = worker.call("connect", (), self.connect_timeout_s)
+            got = worker.call("connect_receive", (), self.connect_timeout_s)
+            state = ControllerState(**got["state"])
+            st = got["status"]
+            if not self.read_only:
+                fails = [i for i in blocking(readiness(state)) if i.name not in ("payload", "TCP")]
+                if fails:
+                    raise RobotError(
+                        "the controller is not ready to be driven: "
+                        + "; ".join(f"{i.name}: {i.message} ({i.fix})" for i in fails)
+                    )
+                if self._saved_payload is None:
+                    self._saved_payload = (state.payload_kg, list(state.payload_cog_m))
+                got = worker.call("connect_control", (self.payload,), self.connect_timeout_s)
+                self.tcp_offset = got["tcp_offset"]
+                st = got["status"]
+            else:
+                from planner.kinematics import fk
+
+                T_tcp = invert_transform(fk(self.model, np.asarray(st["q"]))) @ pose_to_transform(
+                    st["pose"]
+                )
+                T_tcp[:3, 3] = np.round(T_tcp[:3, 3], 6)
+                from solver.transforms import transform_to_pose
+
+                self.tcp_offset = [float(x) for x in transform_to_pose(T_tcp)]
         except RobotError:
             worker.kill()
             raise
+        state.tcp_offset = self.tcp_offset
+        self.connect_state = state
+        self._T_flange_tcp = pose_to_transform(self.tcp_offset)
         self._worker = worker
         self._last_q = np.asarray(st["q"])
 
@@ -449,6 +610,12 @@ class URRobot(Robot):
 
     def _raise_for_safety(self, st: dict[str, Any], context: str) -> None:
         protective, emergency = self._stops(st)
+        bits = st["safety_status_bits"]
+        if bits >> FAULT_BIT & 1 or bits >> VIOLATION_BIT & 1:
+            raise RobotError(
+                f"{context}: the controller reports a safety fault; read it in the pendant's "
+                "log, fix it, restart safety and power the arm on"
+            )
         if emergency:
             raise RobotError(
                 f"{context}: the emergency stop is engaged; release it, then power the arm on "
@@ -468,11 +635,32 @@ class URRobot(Robot):
         return np.asarray(self._retrying(self._status)["q"], dtype=float)
 
     def flange_pose(self) -> np.ndarray:
-        from solver.transforms import pose_to_transform
+        """``T_base_flange`` from the reported TCP pose and the controller's own TCP."""
+        from solver.transforms import invert_transform, pose_to_transform
 
-        return pose_to_transform(self._retrying(self._status)["pose"])
+        T_base_tcp = pose_to_transform(self._retrying(self._status)["pose"])
+        return T_base_tcp @ invert_transform(self._T_flange_tcp)
+
+    def controller_state(self) -> Any:
+        """The controller's readiness now (a ``controller_state.ControllerState``)."""
+        from service.robot.controller_state import ControllerState
+
+        state = ControllerState(**self._retrying(lambda: self._call("controller_state")))
+        state.tcp_offset = self.tcp_offset
+        return state
+
+    def teach_mode(self, on: bool) -> None:
+        """Freedrive on (``teachMode``) or off (``endTeachMode``)."""
+        self._require_control("teach mode")
+        if not self._retrying(lambda: self._call("teachMode" if on else "endTeachMode")):
+            raise RobotError("the controller refused " + ("teach mode" if on else "to end it"))
+
+    def _require_control(self, what: str) -> None:
+        if self.read_only:
+            raise RobotError(f"{what} refused: this connection is read-only (dry run / check)")
 
     def move_joints(self, q: np.ndarray, speed_rad_s: float, accel_rad_s2: float) -> None:
+        self._require_control("move")
         self._stop_requested.clear()
         q = check_target(self.model, self.limits, q)
         speed, accel = scaled_motion(self.limits, speed_rad_s, accel_rad_s2)
@@ -500,11 +688,15 @@ class URRobot(Robot):
         q_start = np.asarray(st["q"])
         if self._stop_requested.is_set():
             raise RobotError("move stopped on request before it started")
+        slider = float(st.get("slider", 1.0))
+        if slider < 0.01:
+            raise RobotError(
+                "move refused: the pendant's speed slider is at 0 %; raise it and try again"
+            )
         if not self._call("moveJ", q.tolist(), speed, accel):
             raise self._failure("move not accepted", "the control program on the robot stopped")
-        deadline = (
-            time.monotonic() + 2.0 * move_duration_s(q_start, q, speed, accel) + self.timeout_s
-        )
+        expected = move_duration_s(q_start, q, speed, accel, self.model, min(slider, 1.0))
+        deadline = time.monotonic() + 2.0 * expected + self.timeout_s
         while True:
             time.sleep(POLL_S)
             st = self._status()
@@ -623,8 +815,27 @@ class URRobot(Robot):
                 "cannot restart the control program", "the controller did not start it"
             )
 
+    def _restore_payload(self) -> None:
+        """Put back the payload the controller had before this session (best effort)."""
+        if self.read_only or self.payload is None or self._saved_payload is None:
+            return
+        mass, cog = self._saved_payload
+        try:
+            st = self._status()
+            if not st["program_running"] and st["safety_status_bits"] & 1:
+                self._restart_program()
+            if not self._call("setPayload", mass, cog):
+                raise RobotError("the controller refused it")
+        except RobotError as exc:
+            self.restore_error = (
+                f"the payload could not be restored to {mass:.2f} kg ({exc}); "
+                "set it on the pendant"
+            )
+
     def close(self) -> None:
         with self._lock:
+            if self._worker is not None and not self._closed:
+                self._restore_payload()
             self._closed = True
             if self._worker is not None:
                 self._worker.close(min(self.timeout_s, 3.0))

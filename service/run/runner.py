@@ -19,6 +19,7 @@ import numpy as np
 
 from planner.kinematics import fk, fk_frames, ik_nearest
 from planner.models import get_model
+from planner.motion import check_speed_scale
 from planner.plan import Plan, PlanningError, plan_poses
 from planner.safety import check_configuration
 from service.camera.base import Camera, CameraError, Frame, check_frame
@@ -65,6 +66,10 @@ class RunOptions:
     reference: dict | None = None
     preview_path: Path | None = None
 
+    def __post_init__(self) -> None:
+        if self.speed_scale is not None:
+            check_speed_scale(self.speed_scale)
+
 
 @dataclass
 class RunOutcome:
@@ -85,25 +90,42 @@ class _Captured:
     labels: list[str] = field(default_factory=list)
 
 
-def _make_robot(config: CellConfig, sim: SimController | None) -> Robot:
+def _make_robot(
+    config: CellConfig, sim: SimController | None, speed_scale: float | None = None,
+    read_only: bool = False,
+) -> Robot:
+    """The configured robot; ``speed_scale`` (default ``robot.speed_scale``) is applied
+    by the driver, once; ``read_only``: a driver that never takes control (dry run)."""
     r = config.robot
     model = get_model(r.model)
     env = config.envelope
-    if r.driver == "simulated":
-        from service.robot.simulated import SimulatedRobot
-
-        return SimulatedRobot(model_name=r.model, q_start=np.asarray(r.home_joints_rad))
-    from service.robot.ur import SafetyLimits, URRobot
+    from service.robot.ur import SafetyLimits
 
     limits = SafetyLimits(
         q_min=np.maximum(np.asarray(model.q_min), env.joint_min_rad),
         q_max=np.minimum(np.asarray(model.q_max), env.joint_max_rad),
         max_speed_rad_s=r.speed_rad_s,
         max_accel_rad_s2=r.accel_rad_s2,
-        speed_scale=r.speed_scale,
+        speed_scale=r.speed_scale if speed_scale is None else speed_scale,
         pose_check=None,
     )
-    return URRobot(r.host, r.model, limits, timeout_s=r.timeout_s, settle_s=r.settle_s)
+    if r.driver == "simulated":
+        from service.robot.simulated import SimulatedRobot
+
+        return SimulatedRobot(model_name=r.model, limits=limits,
+                              q_start=np.asarray(r.home_joints_rad))
+    from service.robot.ur import URRobot
+
+    return URRobot(r.host, r.model, limits, timeout_s=r.timeout_s, settle_s=r.settle_s,
+                   read_only=read_only, payload=_payload_of(config))
+
+
+def _payload_of(config: CellConfig) -> tuple[float, list[float]] | None:
+    """``(mass_kg, cog_m)`` to set for the run, or None (payload left as it is)."""
+    r = config.robot
+    if r.payload_kg is None:
+        return None
+    return float(r.payload_kg), [float(x) for x in (r.payload_cog_m or (0.0, 0.0, 0.0))]
 
 
 def _make_camera(config: CellConfig, sim: SimController | None, robot: Robot) -> Camera:
@@ -165,9 +187,12 @@ class _Run:
         self.step = "start"
         self.X_guess, self.Y_guess = config.guesses()
         self.guess_errors: GuessErrors | None = None
-        speed = options.speed_scale or config.robot.speed_scale
-        self.speed = config.robot.speed_rad_s * speed
-        self.accel = config.robot.accel_rad_s2 * speed
+        self.speed_scale = check_speed_scale(
+            config.robot.speed_scale if options.speed_scale is None else options.speed_scale
+        )
+        # unscaled: the driver applies speed_scale (planner.motion.commanded_joint_motion)
+        self.speed = config.robot.speed_rad_s
+        self.accel = config.robot.accel_rad_s2
 
     def emit(self, kind: str, message: str, level: str = "info", **data) -> None:
         data.setdefault("step", self.step)
@@ -293,7 +318,8 @@ class _Run:
         cfg = self.config
         if cfg.sim is not None and cfg.robot.driver == "ur_rtde":
             self.sim = SimController(cfg, log_path=self.out_dir / "sim-controller.log").start()
-        self.robot = _make_robot(cfg, self.sim)
+        self.robot = _make_robot(cfg, self.sim, self.speed_scale,
+                                 read_only=self.options.mode == "dry_run")
         self.robot.connect()
         st = self.robot.state()
         if st.protective_stop or st.emergency_stop:
@@ -365,7 +391,7 @@ class _Run:
     def plan(self, X: Array, Y: Array, n_poses: int | None) -> Plan:
         self.set_step("plan", "planning calibration poses")
         req = plan_request(self.config, X, Y, n_poses=n_poses,
-                           speed_scale=self.options.speed_scale, q_home=self.q_home,
+                           speed_scale=self.speed_scale, q_home=self.q_home,
                            guess_errors=self.guess_errors)
         plan = plan_poses(req)
         sig = plan.predicted_sigma

@@ -14,7 +14,8 @@ What it serves (TCP, loopback only, UR's fixed ports on ``--host``):
 - ``--control-port`` (default 30100) control channel for tests and the
   simulated camera: newline-delimited JSON requests, one JSON reply each
   (``truth``, ``status``, ``fault``, ``clear_faults``, ``reset``, ``set_joints``,
-  ``contract``, ``shutdown``; see :meth:`SimController.control`).
+  ``set_state``, ``state``, ``hand_guide``, ``contract``, ``shutdown``; see
+  :meth:`SimController.control` and :mod:`service.sim.states`).
 
 The arm: nominal kinematics from :mod:`planner.kinematics`, synchronised
 trapezoidal joint moves honouring ``moveJ``'s speed and acceleration, Cartesian
@@ -44,6 +45,8 @@ from scipy.spatial.transform import Rotation
 
 from planner.kinematics import fk, fk_frames, ik_nearest
 from planner.models import get_model
+from planner.motion import leading_joint_speed
+from service.sim import states
 from service.sim.rtde_motion import (
     ErrorModel,
     Hold,
@@ -113,6 +116,10 @@ FAULT_KINDS = (
 )
 
 _ZERO6 = (0.0,) * 6
+_LOCAL_REFUSED = frozenset({
+    "play", "power on", "brake release", "unlock protective stop", "stop", "pause",
+    "restart safety",
+})  # fmt: skip
 
 
 class SimController:
@@ -191,6 +198,20 @@ class SimController:
         self.on_clear: Any = None
         self.connections: dict[str, int] = {"rtde": 0, "dashboard": 0, "script": 0}
         self.shutdown_event = threading.Event()
+        # controller states a pre-flight check must see (service.sim.states)
+        self.remote_control = True
+        self.speed_slider = 1.0
+        self.payload_kg = 0.0
+        self.payload_cog = [0.0, 0.0, 0.0]
+        self.teach_button = False
+        self.freedrive = False
+        self.foreign_program: str | None = None
+        self.watchdog: states.Watchdog | None = None
+        self.watchdog_stops: list[dict[str, Any]] = []
+        self.program_uploads = 0
+        self.tcp_sets: list[list[float]] = []
+        self.payload_sets: list[dict[str, Any]] = []
+        self.move_log: deque[dict[str, Any]] = deque(maxlen=1000)
         self._version = 0
         self._snap: dict[str, Any] | None = None
         self._snap_key: tuple[Any, ...] = ()
@@ -253,6 +274,7 @@ class SimController:
     def set_tcp(self, pose: np.ndarray) -> None:
         with self.lock:
             self.tcp_offset = np.asarray(pose, dtype=float).copy()
+            self.tcp_sets.append([float(x) for x in self.tcp_offset])
             self._T_tcp = pose_to_transform(self.tcp_offset)
             self._changed()
 
@@ -273,7 +295,22 @@ class SimController:
 
     # ---------------------------------------------------------------- motion
 
+    def set_payload(self, mass_kg: float, cog_m: Any) -> None:
+        """``set_payload(mass, cog)`` of the control script (a zero CoG keeps the current one)."""
+        with self.lock:
+            cog = [float(x) for x in cog_m]
+            self.payload_kg = float(mass_kg)
+            if any(cog):
+                self.payload_cog = cog
+            self.payload_sets.append({"mass_kg": self.payload_kg, "cog_m": list(self.payload_cog)})
+            self._changed()
+
     def _begin_motion(self, motion: Motion) -> None:
+        self.move_log.append({
+            "kind": motion.kind, "v": getattr(motion, "v", None), "a": getattr(motion, "a", None),
+            "t_start_s": motion.t_start, "duration_s": motion.t_end - motion.t_start,
+            "slider": self.speed_slider,
+        })  # fmt: skip
         self.motion = motion
         self.encoder_error = self.errors.encoder_error(self.rng)
         self.move_count += 1
@@ -292,6 +329,9 @@ class SimController:
         if self.robot_mode != RUNNING or self.safety_mode != NORMAL:
             self.runtime_error(f"{what}: robot is not ready to move")
             return False
+        if self.teach_button or self.freedrive:
+            self.runtime_error(f"{what}: the arm is in freedrive (teach mode)")
+            return False
         return True
 
     def start_movej(self, q: np.ndarray, v: float, a: float, t: float) -> Motion | None:
@@ -305,13 +345,9 @@ class SimController:
             )
             return None
         q0, _, _ = self.motion.sample(t)
-        dq = np.abs(q - q0)
-        peak = float(np.max(dq))
-        if peak > 0.0:
-            ratio = dq / peak
-            limits = [qd / r for qd, r in zip(self.model.qd_max, ratio, strict=True) if r > 1e-12]
-            v = min(v, *limits)
-        motion = JointMove(q0, q, v, a, t)
+        v = leading_joint_speed(self.model, q - q0, v)
+        f = self.speed_slider  # the slider scales the trajectory's time (planner.motion)
+        motion = JointMove(q0, q, v * f, a * f * f, t)
         self._begin_motion(motion)
         return motion
 
@@ -341,7 +377,8 @@ class SimController:
                 return None
             Q.append(q)
         length = max(dist, angle * CARTESIAN_ROTATION_M_PER_RAD)
-        motion = JointPath(np.array(Q), length, v, a, t)
+        f = self.speed_slider
+        motion = JointPath(np.array(Q), length, v * f, a * f * f, t)
         self._begin_motion(motion)
         return motion
 
@@ -397,6 +434,8 @@ class SimController:
             if self.program is not None:
                 self.log(f"program {PROGRAM_NAME} stopped: {reason}")
             self.program = None
+            self.freedrive = False
+            self.watchdog = None
             self.runtime_state = STOPPED
             self._changed()
 
@@ -411,6 +450,8 @@ class SimController:
                 return False
             if self.program is not None:
                 self.end_program("replaced by a new program")
+            self.foreign_program = None
+            self.program_uploads += 1
             int_offset, float_offset = register_offsets(text)
             self.last_program = text
             self.program_loaded = True
@@ -424,6 +465,10 @@ class SimController:
 
     def run_script(self, program: str) -> None:
         """Handle one program received on a script port."""
+        if not self.remote_control:
+            with self.lock:
+                self.log("script refused: the robot is in local control (enable remote control)")
+            return
         if is_control_program(program):
             self.start_program(program)
         else:
@@ -507,6 +552,12 @@ class SimController:
             self.safety_mode = NORMAL
             self.protective_since = None
             self.robot_mode = RUNNING
+            self.remote_control = True
+            self.speed_slider = 1.0
+            self.teach_button = False
+            self.freedrive = False
+            if self.foreign_program is not None:
+                states.set_foreign_program(self, None)
             self._changed()
 
     def _active(self, kind: str) -> dict[str, Any] | None:
@@ -540,6 +591,8 @@ class SimController:
                     self.scheduled_faults.remove(item)
                     self._fire(item[1], item[0])
             if self.program is not None:
+                states.check_watchdog(self, t)
+            if self.program is not None:
                 self.program.tick(t)
             return t
 
@@ -571,11 +624,13 @@ class SimController:
                     if value and key not in self.contract["commands"]:
                         self.contract["commands"].append(key)
             self.regs.update({k: v for k, v in values.items() if k in self.regs})
+            states.kick(self, values)
             self.update()
 
     def robot_status_bits(self) -> int:
         power = 1 if self.robot_mode in (IDLE, RUNNING, 4) else 0
-        return power | (2 if self.runtime_state == PLAYING else 0)
+        teach = 4 if self.teach_button or self.freedrive else 0
+        return power | (2 if self.runtime_state == PLAYING else 0) | teach
 
     def safety_status_bits(self) -> int:
         bits = 0
@@ -585,6 +640,8 @@ class SimController:
             bits |= 1 << 2
         if self.estop_pressed:
             bits |= (1 << 6) | (1 << 7)
+        if self.safety_mode == states.FAULT:
+            bits |= (1 << 9) | (1 << 10)
         return bits
 
     def snapshot(self) -> dict[str, Any]:
@@ -658,7 +715,7 @@ class SimController:
             "safety_status": self.safety_mode,
             "actual_tool_accelerometer": gravity,
             "speed_scaling": 1.0,
-            "target_speed_fraction": 1.0,
+            "target_speed_fraction": self.speed_slider,
             "actual_momentum": 0.0,
             "actual_main_voltage": 48.0 if running else 0.0,
             "actual_robot_voltage": 47.8 if running else 0.0,
@@ -691,8 +748,8 @@ class SimController:
             "tool_output_mode": 0,
             "tool_digital_output0_mode": 0,
             "tool_digital_output1_mode": 0,
-            "payload": 0.0,
-            "payload_cog": (0.0, 0.0, 0.0),
+            "payload": self.payload_kg,
+            "payload_cog": tuple(self.payload_cog),
             "payload_inertia": _ZERO6,
             "script_control_line": 0,
             "ft_raw_wrench": _ZERO6,
@@ -710,6 +767,10 @@ class SimController:
         with self.lock:
             state = RUNTIME_STATES[self.runtime_state]
             name = PROGRAM_NAME if self.program_loaded else "<unnamed>"
+            if self.foreign_program is not None:
+                name = self.foreign_program
+            if not self.remote_control and low in _LOCAL_REFUSED:
+                return f"Failed to execute: {cmd} (the robot is in local control)", False
             if low == "polyscopeversion" or low == "version":
                 return POLYSCOPE_VERSION, False
             if low == "get serial number":
@@ -727,7 +788,7 @@ class SimController:
             if low == "running":
                 return f"Program running: {str(self.runtime_state == PLAYING).lower()}", False
             if low == "is in remote control":
-                return "true", False
+                return str(self.remote_control).lower(), False
             if low == "unlock protective stop":
                 return self.unlock_protective_stop()[1], False
             if low == "close safety popup":
@@ -807,6 +868,13 @@ class SimController:
             if cmd == "set_joints":
                 self.set_joints(request["q"])
                 return {"ok": True}
+            if cmd == "set_state":
+                return {"ok": True, **states.apply_state(self, request)}
+            if cmd == "state":
+                return {"ok": True, **states.state_of(self)}
+            if cmd == "hand_guide":
+                self.hand_guide(request["q"])
+                return {"ok": True}
             if cmd == "contract":
                 with self.lock:
                     return {"ok": True, **{k: list(v) for k, v in self.contract.items()}}
@@ -818,6 +886,13 @@ class SimController:
         except (KeyError, TypeError, ValueError) as exc:
             return {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
         return {"ok": False, "error": f"unknown command {cmd!r}"}
+
+    def hand_guide(self, q: Any) -> None:
+        """Push the arm by hand to ``q`` [rad]: only in freedrive (teach mode)."""
+        with self.lock:
+            if not (self.teach_button or self.freedrive):
+                raise ValueError("the arm is not in freedrive (teach mode); it cannot be pushed")
+        self.set_joints(q)
 
     def set_joints(self, q: Any) -> None:
         """Teleport the arm to ``q`` [rad] (test setup); stops any motion."""

@@ -269,6 +269,28 @@ class ControlScript:
         else:
             self._out_vector(ctl.tcp_pose_of(self._in_vector(0), self._in_vector(6)))
 
+    def _teach(self, on: bool) -> None:
+        """``teach_mode()`` / ``end_teach_mode()``: freedrive while the program runs."""
+        ctl = self.ctl
+        with ctl.lock:
+            if on:
+                ctl._halt(ctl.now(), 10.0)
+            ctl.freedrive = on
+            ctl.log("freedrive (teach mode) " + ("on" if on else "off"))
+            ctl._changed()
+
+    def _set_watchdog(self, t: float) -> None:
+        """``rtde_set_watchdog(input_int_register_<offset>, min_frequency, "stop")``."""
+        from service.sim.states import Watchdog
+
+        freq = self._in_double(0)
+        if not freq > 0.0:
+            self.ctl.runtime_error("rtde_set_watchdog: the minimum frequency must be positive")
+            return
+        register = f"input_int_register_{self.int_offset}"
+        self.ctl.watchdog = Watchdog(register, float(freq), last_kick_sim=t)
+        self.ctl.log(f"watchdog on {register} at {freq:g} Hz")
+
     def _bool_result(self, value: bool) -> None:
         self._out_int(1, 1 if value else 0)
 
@@ -293,6 +315,9 @@ _HANDLERS: dict[int, Callable[[ControlScript, float], Motion | None]] = {
     2: _h_move(2),
     3: _h_move(3),
     4: _h_move(4),
+    17: _h(lambda s, t: s.ctl.set_payload(s._in_double(0), [s._in_double(k) for k in (1, 2, 3)])),
+    18: _h(lambda s, t: s._teach(True)),
+    19: _h(lambda s, t: s._teach(False)),
     26: _h(lambda s, t: s.ctl.write_register(f"output_double_register_{s.float_offset}", 0.002)),
     28: _h(lambda s, t: s._out_vector(s.ctl.tcp_pose_of(s.ctl.motion.q_end))),
     29: _h(lambda s, t: s.ctl.set_tcp(s._in_vector(0))),
@@ -300,6 +325,7 @@ _HANDLERS: dict[int, Callable[[ControlScript, float], Motion | None]] = {
     31: _h(lambda s, t: s.ctl.protective_stop("protective_stop() called by the program", t)),
     33: _h_stop(33),
     34: _h_stop(34),
+    35: _h(lambda s, t: s._set_watchdog(t)),
     36: _h(
         lambda s, t: s._bool_result(s.ctl.inverse_kinematics(s._in_vector(0), None) is not None)
     ),

@@ -53,6 +53,7 @@ UR_PORTS = {
 }
 MAX_FREQUENCY_HZ = 500.0
 SEND_TIMEOUT_S = 2.0
+TICK_S = 0.01
 _PROGRAM_START = re.compile(r"^(def|sec)\s+\w+\s*\(\s*\)\s*:")
 _SNAPSHOT_NAMES = frozenset(
     n for n in OUTPUT_TYPES if "register" not in n
@@ -151,6 +152,13 @@ class ControllerServers:
         self.ctl.on_clear = self.end_refusal
         self._acceptor = threading.Thread(target=self._accept_loop, name="sim-accept", daemon=True)
         self._acceptor.start()
+        threading.Thread(target=self._tick_loop, name="sim-tick", daemon=True).start()
+
+    def _tick_loop(self) -> None:
+        """Advance the program (and its watchdog) with no client connected too."""
+        while not self._closing.wait(TICK_S) and not self.ctl.shutdown_event.is_set():
+            if self.ctl.watchdog is not None or self.ctl.scheduled_faults:
+                self.ctl.update()
 
     def serve_until_shutdown(self) -> None:
         while not self.ctl.shutdown_event.wait(0.2):
