@@ -19,6 +19,9 @@ robot:
   absolute_accuracy_deg: 0.05 #      (1 sigma); the data cannot see it, so it is added to the result's uncertainty
   pose_repeatability_mm: 0.03 # EDIT: the datasheet's pose repeatability (ISO 9283, "±" mm; UR5e 0.03,
                              #       see the datasheet); the robot prior is never made tighter than it
+  payload_kg: null           # EDIT: what the flange carries (the target, or the camera for eye-in-hand);
+  payload_cog_m: null        #       set for the run and the previous payload restored; null: left as is
+                             # the controller's TCP is never changed: flange poses are computed from it
 
 camera:
   driver: opencv             # opencv (UVC/V4L2 device or stream URL) | folder (dry runs from images)
