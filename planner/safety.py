@@ -371,3 +371,31 @@ def check_path(
         if reason:
             return f"path sample {k}/{steps}: {reason}"
     return None
+
+
+PATH_TO_HOME_STEP_RAD = np.radians(1.0)
+
+
+def check_path_to_home(
+    model: URModel,
+    q_now: Array,
+    q_home: Array,
+    envelope: Envelope,
+    T_base_camera: Array | None = None,
+    tool_points_flange: Array | None = None,
+    step_rad: float = PATH_TO_HOME_STEP_RAD,
+) -> str | None:
+    """Check the first move: the joint-space line (moveJ) from wherever the arm is to home.
+
+    The line is sampled so that no joint moves more than ``step_rad`` [rad]
+    between samples, and :func:`check_configuration` is run on every sample
+    (:func:`check_path`). Returns None when it is safe, else the first reason.
+    """
+    q_now = np.asarray(q_now, dtype=float).reshape(6)
+    q_home = np.asarray(q_home, dtype=float).reshape(6)
+    span = float(np.max(np.abs(q_home - q_now)))
+    n = max(1, int(np.ceil(span / step_rad)))
+    return check_path(
+        model, q_now, q_home, q_home, envelope, steps=n, T_base_camera=T_base_camera,
+        tool_points_flange=tool_points_flange,
+    )

@@ -195,8 +195,23 @@ class RenderConfig(_Strict):
     noise_std: float = Field(2.0, ge=0)
 
 
+class SimControllerStateConfig(_Strict):
+    """The simulated controller's state at start (see ``service/sim/states.py``)."""
+
+    remote_control: bool = True
+    speed_slider: float = Field(1.0, gt=0, le=1)
+    payload_kg: float | None = Field(None, ge=0, le=50)
+    payload_cog_m: Vec3 | None = None
+    protective_stop: bool = False
+    safety_fault: bool = False
+    teach_mode: bool = False
+    foreign_program: str | None = None
+
+
 class SimFaultsConfig(_Strict):
     """Faults the simulated cell injects, by planned pose number (1-based)."""
+
+    controller: SimControllerStateConfig | None = None
 
     protective_stop_at_pose: int | None = Field(None, ge=1)
     drop_connection_at_pose: int | None = Field(None, ge=1)

@@ -30,6 +30,7 @@ from service.robot.base import ProtectiveStop, Robot, RobotError
 from service.run.cell import GuessErrors, envelope_of, intrinsics_of, plan_request, solve_options
 from service.run.events import Event, EventSink
 from service.run.pipeline import prepare, result_json, solve
+from service.run.preflight import readiness_notes
 from service.run.simcell import FaultyCamera, SimCellError, SimController
 from solver.calibrate import SolveOptions
 from solver.detection import detect_target_with_reason
@@ -321,6 +322,8 @@ class _Run:
         self.robot = _make_robot(cfg, self.sim, self.speed_scale,
                                  read_only=self.options.mode == "dry_run")
         self.robot.connect()
+        for note in readiness_notes(self.robot, cfg):
+            self.emit("log", note, level="warning")
         st = self.robot.state()
         if st.protective_stop or st.emergency_stop:
             raise RobotError(f"the robot is not ready: mode {st.mode}, "

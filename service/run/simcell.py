@@ -95,10 +95,22 @@ class SimController:
                 )
             if all(_port_open(self.host, p) for p in (*UR_PORTS, CONTROL_PORT)):
                 self.request({"cmd": "set_joints", "q": list(self.config.robot.home_joints_rad)})
+                self._apply_controller_state()
                 return self
             time.sleep(0.1)
         self.stop()
         raise SimCellError(f"simulated controller did not open its ports within {timeout_s} s")
+
+    def _apply_controller_state(self) -> None:
+        """Put the controller in the state of ``sim.faults.controller`` (remote off, ...)."""
+        state = self.config.sim.faults.controller
+        if state is None:
+            return
+        wanted = state.model_dump(exclude_none=True, exclude_defaults=True)
+        if wanted:
+            reply = self.request({"cmd": "set_state", **wanted})
+            if not reply.get("ok"):
+                raise SimCellError(f"sim.faults.controller: {reply.get('error')}")
 
     def request(self, cmd: dict, timeout_s: float = 2.0) -> dict:
         return sim_request(cmd, host=self.host, timeout_s=timeout_s)

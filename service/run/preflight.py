@@ -1,0 +1,191 @@
+"""Pre-flight: the read-only checks of a cell before anything moves (``handeye check``).
+
+:func:`run_checks` connects read-only (RTDE receive + dashboard; a simulated
+cell's controller is started as ``calibrate`` does), then lists every item:
+connection, remote control, robot and safety mode, freedrive, program state,
+speed slider, payload, TCP, camera streaming at the configured resolution,
+target seen at home, envelope sane, path to home safe. Each is pass / warn /
+fail with a one-line fix; :func:`exit_code` is 0 when nothing failed, 4 when
+the robot or the camera has a fault.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from service.config import CellConfig
+from service.robot.controller_state import Item, readiness
+
+EXIT_FAULT = 4
+
+
+def readiness_notes(robot: object, config: CellConfig) -> list[str]:
+    """Warnings about the controller worth telling the operator at the start of a run.
+
+    Failures already refused the connection (:class:`service.robot.ur.URRobot`);
+    what is left are warnings such as a low speed slider, and a payload that
+    differs from the config (which the run sets for its duration).
+    """
+    state = getattr(robot, "connect_state", None)
+    if state is None:
+        return []
+    items = readiness(state)
+    return [i.line() for i in items if i.status == "warn"]
+
+
+@dataclass
+class CheckReport:
+    """Every pre-flight item in order, and whether the cell may run."""
+
+    items: list[Item] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not any(i.failed for i in self.items)
+
+    def add(self, name: str, status: str, message: str, fix: str = "") -> Item:
+        item = Item(name, status, message, fix)  # type: ignore[arg-type]
+        self.items.append(item)
+        return item
+
+    def lines(self) -> list[str]:
+        return [i.line() for i in self.items]
+
+    def to_json(self) -> dict:
+        return {"ok": self.ok, "items": [vars(i) for i in self.items]}
+
+
+def exit_code(report: CheckReport) -> int:
+    """0 when every item passed or only warned, :data:`EXIT_FAULT` when any failed."""
+    return 0 if report.ok else EXIT_FAULT
+
+
+def run_checks(config: CellConfig, log_dir: Path | None = None) -> CheckReport:
+    """All pre-flight items for the cell of ``config``; never moves, never takes control."""
+    from service.run.simcell import SimController
+
+    report = CheckReport()
+    sim = None
+    robot = None
+    camera = None
+    try:
+        if config.sim is not None and config.robot.driver == "ur_rtde":
+            log_path = None if log_dir is None else Path(log_dir) / "sim-controller.log"
+            sim = SimController(config, log_path=log_path).start()
+        robot = _connect(config, report)
+        if robot is not None:
+            _robot_items(robot, config, report)
+        camera = _camera_items(config, sim, robot, report)
+        _geometry_items(config, robot, camera, report)
+    finally:
+        for closer in (
+            lambda: camera and camera.close(),
+            lambda: robot and robot.close(),
+            lambda: sim and sim.stop(),
+        ):
+            with contextlib.suppress(Exception):
+                closer()
+    return report
+
+
+def _connect(config: CellConfig, report: CheckReport):
+    from service.robot.base import RobotError
+    from service.run.runner import _make_robot
+
+    robot = _make_robot(config, None, read_only=True)
+    try:
+        robot.connect()
+    except RobotError as exc:
+        report.add("connection", "fail", f"cannot reach the controller at {config.robot.host}: "
+                   f"{exc}", "check robot.host, the network cable and that the controller is on")
+        return None
+    report.add("connection", "pass", f"connected to {config.robot.host} (read-only)")
+    return robot
+
+
+def _robot_items(robot, config: CellConfig, report: CheckReport) -> None:
+    state = robot.controller_state() if hasattr(robot, "controller_state") else None
+    if state is None:
+        report.add("controller", "pass", "in-process simulated robot: no controller state")
+        return
+    r = config.robot
+    report.items.extend(readiness(state, r.payload_kg, r.payload_cog_m))
+
+
+def _camera_items(config: CellConfig, sim, robot, report: CheckReport):
+    from service.camera.base import CameraError
+    from service.run.runner import _make_camera
+
+    c = config.camera
+    try:
+        camera = _make_camera(config, sim, robot)
+        frame = camera.grab()
+    except (CameraError, RuntimeError, OSError) as exc:
+        report.add("camera", "fail", f"no frame: {exc}",
+                   "check camera.device, the cable and that no other program holds the camera")
+        return None
+    h, w = frame.image.shape[:2]
+    if (w, h) != (c.width, c.height):
+        report.add("camera", "fail", f"streams {w}x{h}, the config says {c.width}x{c.height}",
+                   "set camera.width / camera.height to the stream's, or the camera's mode")
+    else:
+        report.add("camera", "pass", f"streaming {w}x{h}")
+    camera.first_frame = frame
+    return camera
+
+
+def _geometry_items(config: CellConfig, robot, camera, report: CheckReport) -> None:
+    from planner.models import get_model
+    from planner.safety import check_configuration, check_path_to_home
+    from service.run.cell import envelope_of
+    from solver.detection import detect_target_with_reason
+
+    model = get_model(config.robot.model)
+    home = np.asarray(config.robot.home_joints_rad, dtype=float)
+    env = envelope_of(config)
+    X, _ = config.guesses()
+    T_base_camera = X if config.setup == "eye_to_hand" else None
+    reason = check_configuration(model, home, home, env, T_base_camera=T_base_camera)
+    if reason:
+        report.add("envelope", "fail", f"the home pose violates the envelope: {reason}",
+                   "fix robot.home_joints_rad or the envelope (handeye teach records home)")
+    else:
+        lo, hi = np.asarray(env.box_min_m), np.asarray(env.box_max_m)
+        if np.any(hi - lo < 0.05):
+            report.add("envelope", "fail", "the workspace box is thinner than 5 cm",
+                       "widen envelope.box_min_m / box_max_m")
+        else:
+            report.add("envelope", "pass", "home is inside the envelope, the box is sane")
+    q = None
+    if robot is not None:
+        with contextlib.suppress(Exception):
+            q = robot.joints()
+    if q is None:
+        report.add("path to home", "fail", "the arm's joints are unknown",
+                   "connect to the controller first")
+    else:
+        why = check_path_to_home(model, q, home, env, T_base_camera=T_base_camera)
+        if why:
+            report.add("path to home", "fail", f"the path from here to home is not safe: {why}",
+                       "jog the arm near home first, or run handeye teach")
+        else:
+            dist = float(np.degrees(np.max(np.abs(q - home))))
+            report.add("path to home", "pass", f"safe ({dist:.1f} deg from home at most)")
+    if camera is None:
+        report.add("target at home", "fail", "no camera frame", "fix the camera first")
+        return
+    at_home = q is not None and float(np.max(np.abs(q - home))) < 1e-2
+    if not at_home:
+        report.add("target at home", "warn", "the arm is not at home: not checked",
+                   "move the arm home (handeye calibrate does) and check again")
+        return
+    det, why = detect_target_with_reason(camera.first_frame.image, config.target.spec())
+    if det is None:
+        report.add("target at home", "fail", f"not seen from home: {why}",
+                   "check the target mounting, the home pose (handeye teach) and the light")
+    else:
+        report.add("target at home", "pass", f"{len(det)} corners seen from home")
