@@ -34,6 +34,7 @@ import argparse
 import ipaddress
 import logging
 import math
+import re
 import sys
 import threading
 import time
@@ -107,6 +108,7 @@ PATH_STEP_RAD = 0.01
 PATH_MAX_SAMPLES = 400
 PATH_MAX_JOINT_STEP_RAD = 0.3
 CONTROL_CYCLE_S = 0.002
+OTHER_SCRIPT_S = 0.1
 FAULT_KINDS = (
     "protective_stop",
     "emergency_stop",
@@ -209,6 +211,9 @@ class SimController:
         self.watchdog: states.Watchdog | None = None
         self.watchdog_stops: list[dict[str, Any]] = []
         self.program_uploads = 0
+        self.other_script_until: float | None = None
+        self.last_other_script: str | None = None
+        self.other_script_writes: list[tuple[float, str, int]] = []
         self.tcp_sets: list[list[float]] = []
         self.payload_sets: list[dict[str, Any]] = []
         self.move_log: deque[dict[str, Any]] = deque(maxlen=1000)
@@ -451,6 +456,7 @@ class SimController:
             if self.program is not None:
                 self.end_program("replaced by a new program")
             self.foreign_program = None
+            self.other_script_until = None
             self.program_uploads += 1
             int_offset, float_offset = register_offsets(text)
             self.last_program = text
@@ -474,8 +480,21 @@ class SimController:
         else:
             with self.lock:
                 self.other_scripts += 1
+                self.last_other_script = program
                 first = program.strip().splitlines()[0] if program.strip() else ""
-                self.log(f"script ignored (only {PROGRAM_NAME} is emulated): {first[:60]!r}")
+                self.log(f"script {first[:60]!r} runs for {OTHER_SCRIPT_S} s (not interpreted)")
+                if self.program is not None:
+                    self.end_program("replaced by another script")
+                self.runtime_state = PLAYING
+                t0 = self.now()
+                run_s = OTHER_SCRIPT_S * self.time_scale
+                self.other_script_until = t0 + run_s
+                writes = register_writes(program)
+                self.other_script_writes = [
+                    (t0 + run_s * k / max(len(writes), 1), name, value)
+                    for k, (name, value) in enumerate(writes)
+                ]
+                self._changed()
 
     def unlock_protective_stop(self) -> tuple[bool, str]:
         with self.lock:
@@ -590,6 +609,14 @@ class SimController:
                 for item in due:
                     self.scheduled_faults.remove(item)
                     self._fire(item[1], item[0])
+            while self.other_script_writes and self.other_script_writes[0][0] <= t:
+                _, name, value = self.other_script_writes.pop(0)
+                self.write_register(name, value)
+            if self.other_script_until is not None and t >= self.other_script_until:
+                self.other_script_until = None
+                if self.program is None and self.foreign_program is None:
+                    self.runtime_state = STOPPED
+                    self._changed()
             if self.program is not None:
                 states.check_watchdog(self, t)
             if self.program is not None:
@@ -931,6 +958,26 @@ class SimController:
                 "protocol_errors": self.protocol_errors,
                 "messages": list(self.messages)[-20:],
             }
+
+
+_WRITE_INT = re.compile(
+    r"^\s*write_output_integer_register\(\s*([0-9+\s]+)\s*,\s*(-?\d+)\s*\)\s*$", re.M
+)
+
+
+def register_writes(program: str) -> list[tuple[str, int]]:
+    """The ``write_output_integer_register(n, v)`` statements of a script, in order.
+
+    The one part of a script other than the control program that the
+    simulated controller carries out: ``ur_rtde``'s ``sendCustomScript*``
+    wrap the user's code in two such writes (1 = started, 2 = done) and wait
+    for them; everything else in the script is not interpreted.
+    """
+    out = []
+    for m in _WRITE_INT.finditer(program):
+        index = sum(int(x) for x in m.group(1).replace(" ", "").split("+") if x)
+        out.append((f"output_int_register_{index}", int(m.group(2))))
+    return out
 
 
 def _loopback(host: str) -> str:

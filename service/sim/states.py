@@ -150,6 +150,7 @@ def state_of(ctl: SimController) -> dict[str, Any]:
             "foreign_program": ctl.foreign_program,
             "tcp_offset": [float(x) for x in ctl.tcp_offset],
             "program_uploads": ctl.program_uploads,
+            "last_other_script": (ctl.last_other_script or "")[:2000],
             "tcp_sets": [list(map(float, p)) for p in ctl.tcp_sets],
             "payload_sets": [dict(p) for p in ctl.payload_sets],
             "watchdog": None if wd is None else {
