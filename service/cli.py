@@ -266,6 +266,37 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     return 0 if res.get("dry_run") or res.get("accepted") else 3
 
 
+# --- check / teach ----------------------------------------------------------
+def cmd_check(args: argparse.Namespace) -> int:
+    """Read-only pre-flight of a cell: every item pass / warn / fail with its fix."""
+    from service.config import load_config
+    from service.run.preflight import exit_code, run_checks
+
+    cfg = load_config(args.config)
+    report = run_checks(cfg)
+    if args.json:
+        print(_dump(report.to_json()))
+    else:
+        print(f"handeye check {args.config}")
+        for line in report.lines():
+            print("  " + line)
+        failed = sum(i.failed for i in report.items)
+        print("all checks passed" if report.ok else f"{failed} check(s) failed")
+    return exit_code(report)
+
+
+def cmd_teach(args: argparse.Namespace) -> int:
+    """Record home (and the workspace corners) by freedrive into a new config file."""
+    from service.run.teach import TeachError, teach_cli
+
+    try:
+        return teach_cli(Path(args.config), Path(args.output), force=args.force,
+                         corners=args.corners, freedrive=not args.pendant)
+    except TeachError as e:
+        print(f"handeye: error: {e}", file=sys.stderr)
+        return EXIT_USER_ERROR
+
+
 # --- replay / export --------------------------------------------------------
 def cmd_replay(args: argparse.Namespace) -> int:
     from service.log.replay import replay_run
@@ -351,6 +382,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override robot.speed_scale (in (0, 1])")
     s.add_argument("--preview", metavar="FILE.png", help="write the plan's preview image")
     s.set_defaults(func=cmd_calibrate)
+
+    s = sub.add_parser("check", help="read-only pre-flight of a cell (exit 4 on a fault)")
+    s.add_argument("--config", required=True, help="cell config YAML")
+    s.add_argument("--json", action="store_true", help="print the items as JSON")
+    s.set_defaults(func=cmd_check)
+
+    s = sub.add_parser("teach", help="record home (and workspace corners) into a new config")
+    s.add_argument("--config", required=True, help="cell config YAML to start from")
+    s.add_argument("-o", "--output", required=True, help="the new config file to write")
+    s.add_argument("--force", action="store_true", help="overwrite the output if it exists")
+    s.add_argument("--corners", type=int, default=0,
+                   help="also record this many workspace-box corners (0, or 2 to 8)")
+    s.add_argument("--pendant", action="store_true",
+                   help="move the arm from the pendant instead of freedrive (teach mode)")
+    s.set_defaults(func=cmd_teach)
 
     s = sub.add_parser("replay", help="audit a run: re-detect, re-solve, compare with its log")
     s.add_argument("run", help="run log (.mcap)")

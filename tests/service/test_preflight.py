@@ -1,0 +1,103 @@
+"""``handeye check``: a read-only pre-flight of the simulated cell in every state.
+
+Real parts: the CLI starts the simulated controller process as ``calibrate``
+does (the state from the config's ``sim.faults.controller``), the real
+``ur_rtde`` 1.6.5 client reads it over TCP, the simulated camera renders the
+home view and OpenCV detects the target.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from planner.models import get_model
+from planner.safety import check_path_to_home
+from service.cli import main
+from service.config import load_config
+from service.run.cell import envelope_of
+from tests.service import sim_fixtures
+
+pytestmark = [pytest.mark.timeout(120), pytest.mark.usefixtures("hard_timeout")]
+hard_timeout = sim_fixtures.hard_timeout
+
+ROOT = Path(__file__).resolve().parents[2]
+SIM_YAML = ROOT / "configs" / "sim.yaml"
+ITEMS = [
+    "connection", "remote control", "robot mode", "safety mode", "freedrive", "program state",
+    "speed slider", "payload", "TCP", "camera", "envelope", "path to home", "target at home",
+]  # fmt: skip
+
+
+def _config(tmp_path: Path, controller: dict | None = None, **robot) -> Path:
+    data = yaml.safe_load(SIM_YAML.read_text())
+    data["robot"]["host"] = sim_fixtures.free_loopback_host()
+    data["robot"].update(robot)
+    if controller:
+        data["sim"].setdefault("faults", {})["controller"] = controller
+    path = tmp_path / "cell.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def _check(path: Path, capsys) -> tuple[int, dict[str, dict]]:
+    code = main(["check", "--config", str(path), "--json"])
+    report = json.loads(capsys.readouterr().out)
+    return code, {i["name"]: i for i in report["items"]}
+
+
+def test_a_healthy_simulated_cell_passes_every_item(tmp_path, capsys):
+    code, items = _check(_config(tmp_path), capsys)
+    assert list(items) == ITEMS
+    assert {k: v["status"] for k, v in items.items() if v["status"] != "pass"} == {}
+    assert code == 0
+
+
+def test_the_text_report_has_one_line_per_item_and_a_verdict(tmp_path, capsys):
+    code = main(["check", "--config", str(_config(tmp_path, {"remote_control": False}))])
+    out = capsys.readouterr().out.splitlines()
+    assert code == 4
+    assert len(out) == 1 + len(ITEMS) + 1
+    assert "[FAIL] remote control: the robot is in local control -> on the pendant" in out[2]
+    assert out[-1] == "1 check(s) failed"
+
+
+@pytest.mark.parametrize(
+    ("controller", "robot", "item", "text"),
+    [
+        ({"remote_control": False}, {}, "remote control", "local control"),
+        ({"protective_stop": True}, {}, "safety mode", "PROTECTIVE_STOP"),
+        ({"safety_fault": True}, {}, "safety mode", "FAULT"),
+        ({"teach_mode": True}, {}, "freedrive", "freedrive"),
+        ({"foreign_program": "pick.urp"}, {}, "program state", "pick.urp"),
+        ({"payload_kg": 0.0}, {"payload_kg": 1.2}, "payload", "1.20 kg"),
+    ],
+)
+def test_each_failing_controller_state_fails_its_item_with_exit_4(
+    tmp_path, capsys, controller, robot, item, text
+):
+    code, items = _check(_config(tmp_path, controller, **robot), capsys)
+    assert code == 4
+    assert items[item]["status"] == "fail"
+    assert text in items[item]["message"] and items[item]["fix"]
+
+
+def test_a_slider_at_30_percent_warns_and_does_not_fail(tmp_path, capsys):
+    code, items = _check(_config(tmp_path, {"speed_slider": 0.3}), capsys)
+    assert items["speed slider"]["status"] == "warn"
+    assert "30 %" in items["speed slider"]["message"]
+    assert code == 0
+
+
+def test_the_path_to_home_through_the_table_is_refused():
+    cfg = load_config(SIM_YAML)
+    model = get_model(cfg.robot.model)
+    home = np.asarray(cfg.robot.home_joints_rad)
+    env = envelope_of(cfg)
+    assert check_path_to_home(model, home, home, env) is None
+    low = home + np.array([0.0, 0.9, 0.0, 0.0, 0.0, 0.0])  # shoulder down: through the table
+    assert check_path_to_home(model, low, home, env) is not None
