@@ -1,0 +1,200 @@
+"""``handeye teach``: record home (and the workspace box) by moving the arm there.
+
+The arm is put in freedrive (``ur_rtde``'s ``teachMode``), or the operator jogs
+it from the pendant; on Enter the current joints become
+``robot.home_joints_rad``, and optionally each of N corners the operator moves
+the TCP to becomes a point of ``envelope.box_min_m`` / ``box_max_m`` (their
+bounding box). A NEW config file is written: the input's text with just those
+lines replaced (comments and the rest kept), checked by the config loader, and
+the difference printed. An existing output is never overwritten without
+``force``.
+
+Every prompt reads one line from ``read_line`` (stdin for the CLI), so the
+whole dialogue can be scripted.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import difflib
+import re
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from service.config import CellConfig, ConfigError, load_config
+
+READ_AFTER_S = 0.25
+"""The arm is read this long after Enter [s]: the operator has let go, and the
+received data (500 Hz) is newer than the last push."""
+
+
+class TeachError(RuntimeError):
+    """Teaching cannot go on; the message says why and what to do."""
+
+
+@dataclass
+class Taught:
+    """What was recorded: home joints [rad] and TCP positions of the corners [m, base frame]."""
+
+    home_joints_rad: list[float]
+    corners_m: list[list[float]] = field(default_factory=list)
+
+    @property
+    def box(self) -> tuple[list[float], list[float]] | None:
+        if len(self.corners_m) < 2:
+            return None
+        pts = np.asarray(self.corners_m, dtype=float)
+        return pts.min(axis=0).round(4).tolist(), pts.max(axis=0).round(4).tolist()
+
+
+def record(
+    robot, corners: int, read_line: Callable[[str], str], freedrive: bool = True
+) -> Taught:
+    """Freedrive (or the pendant), then home and ``corners`` TCP positions on each Enter."""
+    from solver.transforms import pose_to_transform
+
+    how = ("freedrive is on: push the arm" if freedrive
+           else "jog the arm from the pendant")  # fmt: skip
+    if freedrive:
+        robot.teach_mode(True)
+    try:
+        read_line(f"{how} to the home pose (the camera sees the whole target), then press Enter")
+        time.sleep(READ_AFTER_S)
+        home = [float(x) for x in robot.joints()]
+        points = []
+        T_flange_tcp = pose_to_transform(robot.tcp_offset or [0.0] * 6)
+        for k in range(corners):
+            read_line(f"{how} so the TCP is at corner {k + 1} of {corners} of the workspace "
+                      "box, then press Enter")  # fmt: skip
+            time.sleep(READ_AFTER_S)
+            T = robot.flange_pose() @ T_flange_tcp
+            points.append([float(x) for x in T[:3, 3]])
+    finally:
+        if freedrive:
+            with contextlib.suppress(Exception):
+                robot.teach_mode(False)
+    return Taught(home, points)
+
+
+def _flow(values: list[float]) -> str:
+    return "[" + ", ".join(repr(round(float(v), 7)) for v in values) + "]"
+
+
+def _replace_key(text: str, section: str, key: str, value: list[float]) -> str | None:
+    """``text`` with ``key: [...]`` under ``section:`` replaced, or None if not found there."""
+    lines = text.splitlines(keepends=True)
+    in_section = False
+    pattern = re.compile(rf"^(\s+{re.escape(key)}:\s*)\[[^\]]*\](.*)$")
+    for i, line in enumerate(lines):
+        if re.match(r"^\S", line):
+            in_section = line.startswith(f"{section}:")
+            continue
+        m = pattern.match(line.rstrip("\n"))
+        if in_section and m:
+            end = "\n" if line.endswith("\n") else ""
+            lines[i] = f"{m.group(1)}{_flow(value)}{m.group(2)}{end}"
+            return "".join(lines)
+    return None
+
+
+def updated_config_text(text: str, taught: Taught) -> str:
+    """The config text with the taught values; only those lines change when they are
+    single-line lists, else the YAML is rewritten (comments lost)."""
+    edits = [("robot", "home_joints_rad", taught.home_joints_rad)]
+    if taught.box is not None:
+        lo, hi = taught.box
+        edits += [("envelope", "box_min_m", lo), ("envelope", "box_max_m", hi)]
+    out = text
+    for section, key, value in edits:
+        new = _replace_key(out, section, key, value)
+        if new is None:
+            data = yaml.safe_load(out)
+            data.setdefault(section, {})[key] = value
+            new = yaml.safe_dump(data, sort_keys=False)
+        out = new
+    return out
+
+
+def write_taught_config(
+    config_path: Path, output: Path, taught: Taught, force: bool = False
+) -> str:
+    """Write the new config and return its unified diff against the input.
+
+    Raises
+    ------
+    TeachError
+        When ``output`` exists and ``force`` is false, or the result is not a valid config.
+    """
+    output = Path(output)
+    if output.exists() and not force:
+        raise TeachError(f"{output} exists; choose another file or pass --force to overwrite it")
+    text = Path(config_path).read_text()
+    new = updated_config_text(text, taught)
+    tmp = output.with_name(output.name + ".tmp")
+    tmp.write_text(new)
+    try:
+        load_config(tmp)
+    except ConfigError as exc:
+        tmp.unlink()
+        raise TeachError(f"the taught values make an invalid config: {exc}") from None
+    tmp.replace(output)
+    return "".join(difflib.unified_diff(
+        text.splitlines(keepends=True), new.splitlines(keepends=True),
+        fromfile=str(config_path), tofile=str(output),
+    ))  # fmt: skip
+
+
+def connect_for_teaching(config: CellConfig):
+    """The cell's robot with control (freedrive needs it); a simulated cell is started."""
+    from service.run.runner import _make_robot
+    from service.run.simcell import SimController
+
+    sim = None
+    if config.sim is not None and config.robot.driver == "ur_rtde":
+        sim = SimController(config).start()
+    robot = _make_robot(config, sim)
+    try:
+        robot.connect()
+    except Exception:
+        robot.close()
+        if sim is not None:
+            sim.stop()
+        raise
+    return robot, sim
+
+
+def teach_cli(
+    config_path: Path, output: Path, force: bool = False, corners: int = 0,
+    freedrive: bool = True, read_line: Callable[[str], str] | None = None,
+) -> int:
+    """``handeye teach``: prompts on stderr, lines from stdin; prints the diff; returns 0."""
+    if corners and not 2 <= corners <= 8:
+        raise TeachError("--corners: give 0, or 2 to 8 corners of the workspace box")
+    if Path(output).exists() and not force:
+        raise TeachError(f"{output} exists; choose another file or pass --force to overwrite it")
+    config = load_config(config_path)
+
+    def from_stdin(prompt: str) -> str:
+        print(prompt, file=sys.stderr, flush=True)
+        line = sys.stdin.readline()
+        if not line:
+            raise TeachError("input ended before every pose was recorded; nothing written")
+        return line
+
+    robot, sim = connect_for_teaching(config)
+    try:
+        taught = record(robot, corners, read_line or from_stdin, freedrive=freedrive)
+    finally:
+        robot.close()
+        if sim is not None:
+            sim.stop()
+    diff = write_taught_config(config_path, output, taught, force=force)
+    print(diff or "(no change)")
+    print(f"wrote {output}", file=sys.stderr)
+    return 0
