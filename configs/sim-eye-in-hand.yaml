@@ -12,6 +12,9 @@ robot:
   accel_rad_s2: 1.4
   speed_scale: 0.5           # 0..1, applied to speed and acceleration
   settle_s: 0.2
+  watchdog_hz: 1.0           # the control script stops the arm after 1/watchdog_hz s without the
+                             # service (a real cell: 4, the default); the simulated cell shares a
+                             # busy machine, where a 0.25 s stall of the service is not rare
   timeout_s: 20.0
   absolute_accuracy_mm: 0.3  # 1 sigma, added to the reported uncertainty (the simulated arm's
   absolute_accuracy_deg: 0.03 # reported poses carry a kinematic bias of this size)

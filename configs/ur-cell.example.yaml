@@ -22,6 +22,7 @@ robot:
   payload_kg: null           # EDIT: what the flange carries (the target, or the camera for eye-in-hand);
   payload_cog_m: null        #       set for the run and the previous payload restored; null: left as is
                              # the controller's TCP is never changed: flange poses are computed from it
+  watchdog_hz: 4.0           # the control script stops the arm 1/4 s after losing the service (0: off)
 
 camera:
   driver: opencv             # opencv (UVC/V4L2 device or stream URL) | folder (dry runs from images)

@@ -56,6 +56,7 @@ class RobotConfig(_Strict):
     pose_repeatability_mm: float = Field(0.03, ge=0, le=5)
     payload_kg: float | None = Field(None, ge=0, le=50)
     payload_cog_m: Vec3 | None = None
+    watchdog_hz: float = Field(4.0, ge=0, le=100)
 
     @field_validator("model")
     @classmethod

@@ -682,6 +682,8 @@ class URRobot(Robot):
             self._settled_safety("cannot move")
             self._restart_program()
         if not self._call("isJointsWithinSafetyLimits", q.tolist()):
+            if not self._status()["program_running"]:
+                raise self._failure("move refused", "the control program on the robot stopped")
             raise self._failure("move refused", "the controller's safety limits exclude the target")
         st = self._status()
         op_before = st["async_op_id"]

@@ -118,7 +118,7 @@ def _make_robot(
     from service.robot.ur import URRobot
 
     return URRobot(r.host, r.model, limits, timeout_s=r.timeout_s, settle_s=r.settle_s,
-                   read_only=read_only, payload=_payload_of(config))
+                   read_only=read_only, payload=_payload_of(config), watchdog_hz=r.watchdog_hz)
 
 
 def _payload_of(config: CellConfig) -> tuple[float, list[float]] | None:

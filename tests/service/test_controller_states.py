@@ -46,7 +46,7 @@ def fresh(sim: SimControllerProcess) -> Iterator[SimControllerProcess]:
 
 def _robot(sim: SimControllerProcess, **kw) -> URRobot:
     return URRobot(sim.host, "ur5e", SafetyLimits.for_model(MODEL), timeout_s=2.0, settle_s=0.0,
-                   reconnect_window_s=1.0, **kw)  # fmt: skip
+                   reconnect_window_s=1.0, watchdog_hz=1.0, **kw)  # fmt: skip
 
 
 @pytest.mark.parametrize(

@@ -58,7 +58,7 @@ c.stopScript()
 
 def _robot(sim: SimControllerProcess, **kw) -> URRobot:
     return URRobot(sim.host, "ur5e", SafetyLimits.for_model(MODEL), timeout_s=2.0, settle_s=0.0,
-                   **kw)  # fmt: skip
+                   watchdog_hz=1.0, **kw)  # fmt: skip
 
 
 def test_the_driver_keeps_the_controllers_tcp_and_reports_the_flange(sim):

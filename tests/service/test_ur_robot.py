@@ -49,7 +49,9 @@ def sim(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SimControllerProce
 
 def _robot(sim: SimControllerProcess, **kwargs) -> URRobot:
     limits = kwargs.pop("limits", SafetyLimits.for_model(MODEL))
-    options = {"timeout_s": 2.0, "settle_s": 0.0, "reconnect_window_s": 5.0} | kwargs
+    # a slow watchdog: a busy test machine may stall the client longer than 1/4 s
+    options = {"timeout_s": 2.0, "settle_s": 0.0, "reconnect_window_s": 5.0,
+               "watchdog_hz": 1.0} | kwargs
     return URRobot(sim.host, "ur5e", limits, **options)
 
 
