@@ -426,16 +426,6 @@ class SimController:
             self.end_program("emergency stop", halt=False)
             self._changed()
 
-    def bad_input_package(self, recipe_id: int, size: int, expected: int) -> None:
-        """A data package that does not fit its input recipe: the command it carried is
-        lost, so the program stops with a runtime error rather than leave the client
-        waiting for an answer that cannot come (it sees the program stop)."""
-        if self.program is not None:
-            self.runtime_error(
-                f"RTDE input recipe {recipe_id}: a {size}-byte data package, the recipe has "
-                f"{expected} bytes; the command it carried was lost"
-            )
-
     def runtime_error(self, message: str) -> None:
         """A URScript runtime error: the program stops and the arm halts."""
         with self.lock:

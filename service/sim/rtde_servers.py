@@ -480,7 +480,5 @@ class _RtdeSession:
                 f"RTDE data package for recipe {payload[0] if payload else None} "
                 f"with {len(payload) - 1} bytes ignored"
             )
-            if recipe is not None:
-                self.ctl.bad_input_package(recipe.recipe_id, len(payload) - 1, recipe.body.size)
             return
         self.ctl.apply_inputs(recipe.recipe_id, recipe.unpack(payload[1:]))

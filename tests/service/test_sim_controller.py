@@ -207,14 +207,6 @@ def test_stop_script_command_ends_the_program():
     assert ctl.runtime_state == 1
 
 
-def test_a_data_package_that_does_not_fit_its_recipe_stops_the_program_not_the_client():
-    ctl, _ = _controller()
-    ctl.bad_input_package(6, 100, 52)
-    assert ctl.program is None
-    assert ctl.runtime_state == 1
-    assert any("100-byte data package" in m for m in ctl.messages)
-
-
 def test_a_new_program_does_not_act_on_a_stop_cleared_during_its_start_up():
     ctl, clock = _controller()
     _command(ctl, 255)
