@@ -337,6 +337,9 @@ _HANDLERS: dict[int, Callable[[ControlScript, float], Motion | None]] = {
     44: _h(lambda s, t: s._fk(t, 44)),
     46: _h(lambda s, t: s._ik(t, 46)),
     47: _h(lambda s, t: s._bool_result(s.ctl.is_steady(t))),
+    52: _h(lambda s, t: s._teach(True)),  # freedriveMode (5.10+)
+    53: _h(lambda s, t: s._teach(False)),  # endFreedriveMode
+    54: _h(lambda s, t: s._out_int(1, 1 if s.ctl.freedrive else 0)),  # getFreedriveStatus
     58: _h(lambda s, t: s._out_vector(s.ctl.tcp_pose_of(s.ctl.actual_q(t), np.zeros(6)))),
     60: _h(lambda s, t: s._ik(t, 60)),
     61: _h(lambda s, t: s._ik(t, 61)),
