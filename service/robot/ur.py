@@ -824,6 +824,10 @@ class URRobot(Robot):
         mass, cog = self._saved_payload
         try:
             st = self._status()
+            deadline = time.monotonic() + STATE_LAG_S  # the receive stream may lag a clear
+            while not st["safety_status_bits"] & 1 and time.monotonic() < deadline:
+                time.sleep(POLL_S)
+                st = self._status()
             if not st["program_running"] and st["safety_status_bits"] & 1:
                 self._restart_program()
             if not self._call("setPayload", mass, cog):

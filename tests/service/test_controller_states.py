@@ -112,6 +112,7 @@ def test_a_payload_that_differs_from_the_config_fails_its_item(fresh):
 
 
 def test_in_local_control_the_real_client_is_refused_and_no_program_starts(fresh):
+    uploads = fresh.request("state")["program_uploads"]
     fresh.request("set_state", remote_control=False)
     out = run_client(fresh.host, """
 try:
@@ -125,7 +126,7 @@ OUT["remote"] = d.isInRemoteControl()
 """)
     assert out["remote"] is False
     assert out["error"] and "remote control" in out["error"]
-    assert fresh.status()["program"] is None
+    assert fresh.request("state")["program_uploads"] == uploads
 
 
 def test_a_healthy_controller_passes_every_item(fresh):

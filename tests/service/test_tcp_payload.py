@@ -120,7 +120,7 @@ def test_the_payload_is_restored_after_a_failed_move(sim):
         sim.reset()  # the operator clears the stop; the driver restarts its program to restore
     finally:
         robot.close()
-    assert sim.request("state")["payload_kg"] == pytest.approx(2.5)
+    assert sim.request("state")["payload_kg"] == pytest.approx(2.5), robot.restore_error
     assert robot.restore_error is None
 
 
