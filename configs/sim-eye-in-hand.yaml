@@ -10,7 +10,7 @@ robot:
   home_joints_rad: [-1.5707963, -1.45, 1.1, -1.22, -1.5707963, 0.0]
   speed_rad_s: 1.05          # moveJ joint speed before speed_scale
   accel_rad_s2: 1.4
-  speed_scale: 0.5           # 0..1, applied to speed and acceleration
+  speed_scale: 0.5           # (0, 1], applied once (by the driver) to the joint speed
   settle_s: 0.2
   watchdog_hz: 1.0           # the control script stops the arm after 1/watchdog_hz s without the
                              # service (a real cell: 4, the default); the simulated cell shares a
