@@ -21,6 +21,7 @@ import numpy as np
 
 from planner.kinematics import fk, fk_frames
 from planner.models import get_model
+from planner.motion import check_speed_scale
 from planner.plan import Plan, PlanningError, plan_poses
 from planner.safety import check_configuration
 from service.camera.base import Camera, CameraError, Frame, check_frame
@@ -42,6 +43,7 @@ from service.run.liveframes import LIVE_PERIOD_S, FrameSink, LiveFrame, annotate
 from service.run.motion import HOME_ADVICE, MoveGuard
 from service.run.pipeline import prepare, result_json, solve
 from service.run.planfile import plan_document, plan_estimates, plan_from_document, recheck_plan
+from service.run.preflight import readiness_notes
 from service.run.safestate import decide_safe_state
 from service.run.simcell import FaultyCamera, SimCellError, SimController
 from solver.detection import detect_target_with_reason
@@ -81,6 +83,10 @@ class RunOptions:
     approve: Callable[[dict, Path], bool] | None = None
     plan_file: dict | None = None
 
+    def __post_init__(self) -> None:
+        if self.speed_scale is not None:
+            check_speed_scale(self.speed_scale)
+
 
 @dataclass
 class RunOutcome:
@@ -105,26 +111,43 @@ class _Captured:
     t_ns: list[int | None] = field(default_factory=list)
 
 
-def _make_robot(config: CellConfig, sim: SimController | None) -> Robot:
+def _make_robot(
+    config: CellConfig, sim: SimController | None, speed_scale: float | None = None,
+    read_only: bool = False,
+) -> Robot:
+    """The configured robot; ``speed_scale`` (default ``robot.speed_scale``) is applied
+    by the driver, once; ``read_only``: a driver that never takes control (dry run)."""
     r = config.robot
     model = get_model(r.model)
     env = config.envelope
-    if r.driver == "simulated":
-        from service.robot.simulated import SimulatedRobot
-
-        start = config.sim.start_joints_rad if config.sim is not None else None
-        return SimulatedRobot(model_name=r.model, q_start=np.asarray(start or r.home_joints_rad))
-    from service.robot.ur import SafetyLimits, URRobot
+    from service.robot.ur import SafetyLimits
 
     limits = SafetyLimits(
         q_min=np.maximum(np.asarray(model.q_min), env.joint_min_rad),
         q_max=np.minimum(np.asarray(model.q_max), env.joint_max_rad),
         max_speed_rad_s=r.speed_rad_s,
         max_accel_rad_s2=r.accel_rad_s2,
-        speed_scale=r.speed_scale,
+        speed_scale=r.speed_scale if speed_scale is None else speed_scale,
         pose_check=None,
     )
-    return URRobot(r.host, r.model, limits, timeout_s=r.timeout_s, settle_s=r.settle_s)
+    if r.driver == "simulated":
+        from service.robot.simulated import SimulatedRobot
+
+        start = config.sim.start_joints_rad if config.sim is not None else None
+        return SimulatedRobot(model_name=r.model, limits=limits,
+                              q_start=np.asarray(start or r.home_joints_rad))
+    from service.robot.ur import URRobot
+
+    return URRobot(r.host, r.model, limits, timeout_s=r.timeout_s, settle_s=r.settle_s,
+                   read_only=read_only, payload=_payload_of(config), watchdog_hz=r.watchdog_hz)
+
+
+def _payload_of(config: CellConfig) -> tuple[float, list[float]] | None:
+    """``(mass_kg, cog_m)`` to set for the run, or None (payload left as it is)."""
+    r = config.robot
+    if r.payload_kg is None:
+        return None
+    return float(r.payload_kg), [float(x) for x in (r.payload_cog_m or (0.0, 0.0, 0.0))]
 
 
 def _make_camera(config: CellConfig, sim: SimController | None, robot: Robot) -> Camera:
@@ -190,9 +213,12 @@ class _Run:
         self.step = "start"
         self.X_guess, self.Y_guess = config.guesses()
         self.guess_errors: GuessErrors | None = None
-        speed = options.speed_scale or config.robot.speed_scale
-        self.speed = config.robot.speed_rad_s * speed
-        self.accel = config.robot.accel_rad_s2 * speed
+        self.speed_scale = check_speed_scale(
+            config.robot.speed_scale if options.speed_scale is None else options.speed_scale
+        )
+        # unscaled: the driver applies speed_scale (planner.motion.commanded_joint_motion)
+        self.speed = config.robot.speed_rad_s
+        self.accel = config.robot.accel_rad_s2
 
     def emit(self, kind: str, message: str, level: str = "info", **data) -> None:
         data.setdefault("step", self.step)
@@ -370,8 +396,11 @@ class _Run:
         cfg = self.config
         if cfg.sim is not None and cfg.robot.driver == "ur_rtde":
             self.sim = SimController(cfg, log_path=self.out_dir / "sim-controller.log").start()
-        self.robot = _make_robot(cfg, self.sim)
+        self.robot = _make_robot(cfg, self.sim, self.speed_scale,
+                                 read_only=self.options.mode == "dry_run")
         self.robot.connect()
+        for note in readiness_notes(self.robot, cfg):
+            self.emit("log", note, level="warning")
         st = self.robot.state()
         if st.protective_stop or st.emergency_stop:
             raise RobotError(f"the robot is not ready: mode {st.mode}, "
@@ -413,7 +442,7 @@ class _Run:
         self.set_step("plan", "planning calibration poses")
         self.recorder.log_transforms(self._estimated_frames(X, Y))
         req = plan_request(self.config, X, Y, n_poses=n_poses,
-                           speed_scale=self.options.speed_scale, q_home=self.q_home,
+                           speed_scale=self.speed_scale, q_home=self.q_home,
                            guess_errors=self.guess_errors)
         plan = plan_poses(req)
         sig = plan.predicted_sigma
