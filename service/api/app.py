@@ -663,6 +663,30 @@ def create_app(
         raise HTTPException(415, "send application/json {\"mcap_path\": ...} or a multipart "
                                  "form with a `file` part")
 
+    @secured.post(
+        "/checks", tags=["service"],
+        responses={409: {"description": "a job drives the robot (or another check runs)"}},
+    )
+    async def check_cell(response: Response) -> Any:
+        """The read-only pre-flight of ``handeye check``: connection, remote control, robot
+        and safety mode, speed slider, payload, TCP, camera, envelope, path to home and the
+        target at home, each ``pass``/``warn``/``fail`` with its fix. Nothing moves and
+        nothing is set on the controller; no run starts while it runs (409)."""
+        from service.run.preflight import run_checks
+
+        def checked() -> dict:
+            with jobs.holding_robot("a cell check"):
+                return run_checks(config, log_dir=Path(config.output.dir)).to_json()
+
+        try:
+            report = await run_in_threadpool(checked)
+        except RobotBusyError as e:
+            return JSONResponse({"detail": str(e)}, status_code=409)
+        except ServiceStoppingError as e:
+            raise HTTPException(503, str(e)) from None
+        report["checked_at"] = iso(clock())
+        return report
+
     # the operator's screen -----------------------------------------------------
 
     @app.get("/", response_class=HTMLResponse, include_in_schema=False)

@@ -11,13 +11,14 @@ configured thresholds, then flags it or starts a recalibration
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import threading
 import time
 import traceback
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -40,8 +41,9 @@ def interrupted_reason(service_pid: int | None) -> str:
 class RobotBusyError(RuntimeError):
     """Another job drives the robot; ``job_id`` names it."""
 
-    def __init__(self, job_id: str):
-        super().__init__(f"job {job_id} is driving the robot; one robot runs one job at a time")
+    def __init__(self, job_id: str | None, by: str | None = None):
+        who = by or f"job {job_id}"
+        super().__init__(f"{who} is driving the robot; one robot runs one job at a time")
         self.job_id = job_id
 
 
@@ -105,6 +107,7 @@ class JobManager:
         self._lock = threading.Lock()
         self._done = threading.Condition(self._lock)
         self._active_id: str | None = None
+        self._holder: str | None = None  # a read-only cell check holding the robot
         self._cancel: dict[str, threading.Event] = {}
         self._threads: dict[str, threading.Thread] = {}
         self._frames: dict[str, Any] = {}
@@ -211,6 +214,8 @@ class JobManager:
                 raise ServiceStoppingError(f"{self.stopping}: no new run starts")
             if self._active_id is not None:
                 raise RobotBusyError(self._active_id)
+            if self._holder is not None:
+                raise RobotBusyError(None, by=self._holder)
             job_id = uuid.uuid4().hex
             options = {
                 "mode": mode, "n_poses": n_poses, "speed_scale": speed_scale,
@@ -240,6 +245,24 @@ class JobManager:
                 cancel.set()
         thread.start()
         return job_id
+
+    @contextlib.contextmanager
+    def holding_robot(self, what: str) -> Iterator[None]:
+        """Keep runs from starting while ``what`` (a read-only cell check) talks to the
+        controller; :class:`RobotBusyError` when a job or another check has it."""
+        with self._lock:
+            if self.stopping:
+                raise ServiceStoppingError(f"{self.stopping}: the cell is not checked now")
+            if self._active_id is not None:
+                raise RobotBusyError(self._active_id)
+            if self._holder is not None:
+                raise RobotBusyError(None, by=self._holder)
+            self._holder = what
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._holder = None
 
     def cancel(self, job_id: str) -> bool:
         """Ask a queued or running job to stop; ``False`` when it has already ended."""

@@ -1,4 +1,5 @@
-"""The dashboard's schedule editor in a real headless Chromium (no run is started)."""
+"""The dashboard's schedule editor and cell check in a real headless Chromium (no run is
+started; the check starts the simulated controller and talks to it read-only)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import yaml
 
 from tests.api.server_fixtures import LiveServer, sim_doc
 from tests.browser.browser_fixtures import new_driver
+from tests.service.sim_fixtures import free_loopback_host
 
 TOKEN = "schedule-test-token-0123456789"
 
@@ -19,6 +21,7 @@ def page(tmp_path_factory):
 
     tmp = tmp_path_factory.mktemp("schedules")
     doc = sim_doc(tmp, token=TOKEN)
+    doc["robot"]["host"] = free_loopback_host()
     cfg = tmp / "cell.yaml"
     cfg.write_text(yaml.safe_dump(doc))
     server = LiveServer(cfg).start()
@@ -91,3 +94,18 @@ def test_a_schedule_edited_in_its_row_is_saved(page):
     assert _wait_for(lambda: any(
         s["name"] == "weekly" and s["cron"] == "30 4 * * 1"
         for s in httpx.get(server.url + "/schedules").json()))
+
+
+def test_the_cell_check_lists_every_item_and_marks_the_robot_connected(page):
+    from selenium.webdriver.common.by import By
+
+    driver, _ = page
+    driver.find_element(By.ID, "btn-check").click()
+    assert _wait_for(lambda: driver.find_element(By.ID, "cell-check").is_displayed(), 120)
+    rows = driver.find_elements(By.CSS_SELECTOR, "#check-table tbody tr")
+    names = [r.find_elements(By.TAG_NAME, "td")[1].text for r in rows]
+    assert {"connection", "robot mode", "safety mode", "camera", "path to home"} <= set(names)
+    assert driver.find_element(By.ID, "st-robot").text.startswith("robot: connected")
+    verdict = driver.find_element(By.ID, "check-verdict").text
+    failed = [r.text for r in rows if r.get_attribute("data-status") == "fail"]
+    assert (verdict == "READY") == (failed == []), failed

@@ -264,6 +264,53 @@ async function finishJob(id) {
   refreshStatus();
 }
 
+// --- the cell check (read-only pre-flight) ------------------------------------
+
+async function checkCell() {
+  if (health && health.auth_required && !token && !askToken()) return;
+  const button = $("btn-check");
+  button.disabled = true;
+  showMessage("checking the cell (read-only: nothing moves) …", "");
+  try {
+    const report = await apiJson("/checks", { method: "POST" });
+    showCheck(report);
+    showMessage(report.ok ? "the cell is ready" : "the cell is not ready: see the cell check", report.ok ? "ok" : "bad");
+  } catch (e) {
+    showMessage(`could not check the cell: ${e.message}`, "bad");
+  } finally {
+    button.disabled = false;
+  }
+}
+
+function showCheck(report) {
+  $("cell-check").hidden = false;
+  $("check-verdict").textContent = report.ok ? "READY" : "NOT READY";
+  $("check-verdict").className = "verdict " + (report.ok ? "ok" : "bad");
+  $("check-time").textContent = report.checked_at ? new Date(report.checked_at).toLocaleString() : "";
+  const body = $("check-table").querySelector("tbody");
+  body.innerHTML = "";
+  for (const item of report.items) {
+    const tr = document.createElement("tr");
+    tr.dataset.status = item.status;
+    for (const [text, cls] of [[{ pass: "✔", warn: "!", fail: "✘" }[item.status] || "?", "st-" + item.status],
+                               [item.name, ""], [item.message, ""], [item.fix || "", "muted"]]) {
+      const td = document.createElement("td");
+      td.textContent = text;
+      if (cls) td.className = cls;
+      tr.appendChild(td);
+    }
+    body.appendChild(tr);
+  }
+  const connection = report.items.find((i) => i.name === "connection");
+  const mode = report.items.find((i) => /robot mode|safety/.test(i.name));
+  if (connection) {
+    const ok = connection.status === "pass";
+    pill("st-robot", ok ? `robot: connected${mode ? ", " + mode.message : ""}` : "robot: not reachable", ok ? "ok" : "bad");
+  }
+  const cam = report.items.find((i) => i.name === "camera");
+  if (cam) pill("st-camera", `camera: ${cam.status === "pass" ? "streaming" : cam.status}`, cam.status === "pass" ? "ok" : "bad");
+}
+
 // --- the result ------------------------------------------------------------
 
 function cameraName(result) {
@@ -431,6 +478,7 @@ async function saveSchedule(name, cron, mode, enabled) {
 $("btn-token").onclick = askToken;
 $("btn-calibrate").onclick = () => start("calibrate");
 $("btn-verify").onclick = () => start("verify");
+$("btn-check").onclick = checkCell;
 $("btn-cancel").onclick = async () => {
   if (!currentJob) return;
   try { await apiJson(`/calibrations/${currentJob}/cancel`, { method: "POST" }); } catch (e) { showMessage(e.message, "bad"); }
