@@ -18,7 +18,6 @@ def test_a_run_cannot_start_while_a_cell_check_holds_the_robot(tmp_path):
     with jobs.holding_robot("a cell check"):
         with pytest.raises(RobotBusyError, match="a cell check is driving the robot"):
             jobs.start("calibrate")
-        with pytest.raises(RobotBusyError):
-            with jobs.holding_robot("another check"):
-                pass
+        with pytest.raises(RobotBusyError), jobs.holding_robot("another check"):
+            pass
     assert jobs.active_job_id is None
