@@ -566,8 +566,9 @@ def create_app(
         return public_job(job)
 
     @app.get("/calibrations/{job_id}/plan", tags=["calibrations"],
-             responses={404: {"description": "unknown job, or no plan shown yet"}})
-    def calibration_plan(job_id: str) -> Any:
+             responses={404: {"description": "unknown job, or no plan shown yet"},
+                        **read_responses})
+    def calibration_plan(job_id: str, authed: Reader) -> Any:
         """The plan document a ``confirm`` job shows for approval (``handeye-plan/1``; save it
         and run it exactly with ``handeye calibrate --plan-file``)."""
         get_job_or_404(job_id)
@@ -580,8 +581,9 @@ def create_app(
     @app.get("/calibrations/{job_id}/plan/preview.png", tags=["calibrations"],
              response_class=FileResponse,
              responses={200: {"content": {"image/png": {}}},
-                        404: {"description": "unknown job, or no contact sheet"}})
-    def calibration_plan_preview(job_id: str) -> Any:
+                        404: {"description": "unknown job, or no contact sheet"},
+                        **read_responses})
+    def calibration_plan_preview(job_id: str, authed: Reader) -> Any:
         """The contact sheet of the plan: the predicted view at every pose, and the cell."""
         get_job_or_404(job_id)
         shown = jobs.plan(job_id)

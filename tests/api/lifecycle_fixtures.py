@@ -20,6 +20,8 @@ from tests.api.server_fixtures import LiveServer, sim_doc
 from tests.service.sim_fixtures import free_loopback_host
 
 RUN_TIMEOUT_S = 280.0
+TOKEN = "lifecycle-test-token-0123456789"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 
 def write_cell_yaml(tmp_path: Path, *, time_scale: float = 20.0, name: str = "cell.yaml",
@@ -27,7 +29,7 @@ def write_cell_yaml(tmp_path: Path, *, time_scale: float = 20.0, name: str = "ce
     """configs/sim.yaml with its database and runs under ``tmp_path`` and the simulated
     controller on a free loopback address; ``sections`` update top-level sections."""
     tmp_path.mkdir(parents=True, exist_ok=True)
-    doc = sim_doc(tmp_path)
+    doc = sim_doc(tmp_path, token=TOKEN)
     doc["robot"]["host"] = free_loopback_host()
     doc["sim"]["time_scale"] = time_scale
     for key, value in sections.items():
@@ -42,7 +44,7 @@ def cell_doc(path: Path) -> dict:
 
 
 def start_run(server: LiveServer, **body) -> str:
-    r = httpx.post(f"{server.url}/calibrations", json=body, timeout=30)
+    r = httpx.post(f"{server.url}/calibrations", json=body, headers=AUTH, timeout=30)
     assert r.status_code == 202, r.text
     return r.json()["id"]
 
@@ -50,7 +52,7 @@ def start_run(server: LiveServer, **body) -> str:
 def iter_sse(url: str, timeout_s: float = RUN_TIMEOUT_S):
     """Yield ``(kind, data)`` of an event stream as they come, until it closes."""
     kind = None
-    with httpx.stream("GET", url, timeout=httpx.Timeout(10.0, read=timeout_s)) as r:
+    with httpx.stream("GET", url, headers=AUTH, timeout=httpx.Timeout(10.0, read=timeout_s)) as r:
         assert r.status_code == 200, r.status_code
         for line in r.iter_lines():
             if line.startswith("event: "):
@@ -74,7 +76,7 @@ def wait_state(server: LiveServer, job_id: str, states: tuple[str, ...],
     deadline = time.monotonic() + timeout_s
     job: dict = {}
     while time.monotonic() < deadline:
-        job = httpx.get(f"{server.url}/calibrations/{job_id}", timeout=30).json()
+        job = httpx.get(f"{server.url}/calibrations/{job_id}", headers=AUTH, timeout=30).json()
         if job["state"] in states:
             return job
         time.sleep(0.2)
@@ -277,7 +279,7 @@ def watched_run(server: LiveServer, n_readers: int, poll_s: float = 0.2, **body)
                 errors.append(f"stream {k}: {type(e).__name__}: {e}")
 
     def poll(k: int) -> None:
-        with httpx.Client(base_url=server.url, timeout=30) as client:
+        with httpx.Client(base_url=server.url, headers=AUTH, timeout=30) as client:
             while not done.is_set():
                 for path in (f"/calibrations/{job_id}", "/calibrations?limit=5", "/transform"):
                     try:

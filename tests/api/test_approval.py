@@ -48,7 +48,7 @@ def start_server(cell: Path) -> LiveServer:
 def wait_state(server: LiveServer, job_id: str, states: tuple[str, ...]) -> dict:
     deadline = time.monotonic() + WAIT_S
     while time.monotonic() < deadline:
-        job = httpx.get(f"{server.url}/calibrations/{job_id}").json()
+        job = httpx.get(f"{server.url}/calibrations/{job_id}", headers=AUTH).json()
         if job["state"] in states:
             return job
         time.sleep(0.2)
@@ -63,7 +63,7 @@ def start_confirmed(server: LiveServer) -> str:
 
 
 def pose_events(server: LiveServer, job_id: str) -> list:
-    job = httpx.get(f"{server.url}/calibrations/{job_id}").json()
+    job = httpx.get(f"{server.url}/calibrations/{job_id}", headers=AUTH).json()
     assert job["mcap_path"], job
     return [e for e in read_run(job["mcap_path"]).events if e.get("kind") == "pose"]
 
@@ -85,7 +85,8 @@ def test_a_confirmed_job_waits_with_its_plan_and_runs_it_once_approved(server):
     png = httpx.get(f"{server.url}/calibrations/{job_id}/plan/preview.png")
     assert png.status_code == 200 and png.content[:8] == b"\x89PNG\r\n\x1a\n"
     time.sleep(1.0)
-    assert httpx.get(f"{server.url}/calibrations/{job_id}").json()["progress"]["pose"] == 0
+    progress = httpx.get(f"{server.url}/calibrations/{job_id}", headers=AUTH).json()["progress"]
+    assert progress["pose"] == 0
     assert httpx.post(f"{server.url}/calibrations/{job_id}/approve").status_code == 401
     r = httpx.post(f"{server.url}/calibrations/{job_id}/approve", headers=AUTH)
     assert r.status_code == 200, r.text

@@ -31,7 +31,7 @@ def test_approve_needs_the_token(tmp_path):
     cell = Cell(tmp_path, token="s3cret")
     job_id = cell.start(headers={"Authorization": "Bearer s3cret"})
     cell.wait(job_id)
-    assert cell.client.post(f"/calibrations/{job_id}/approve").status_code == 401
+    assert cell.anon.post(f"/calibrations/{job_id}/approve").status_code == 401
 
 
 def test_the_confirm_option_reaches_the_run_as_an_approval_callable(tmp_path):

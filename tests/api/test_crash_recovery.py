@@ -21,6 +21,7 @@ from service.log.logreader import read_run
 from service.procs import identity, is_alive, registry_path
 
 from .lifecycle_fixtures import (
+    AUTH,
     cell_doc,
     children_of,
     kill_only,
@@ -82,7 +83,7 @@ def test_after_a_restart_the_interrupted_job_says_why_keeps_its_log_and_a_new_ru
     wait_all_gone(children)
     second = LiveServer(cell_yaml).start()
     try:
-        job = httpx.get(f"{second.url}/calibrations/{job_id}").json()
+        job = httpx.get(f"{second.url}/calibrations/{job_id}", headers=AUTH).json()
         assert job["state"] == "interrupted"
         assert job["error"] == f"service stopped during the run (pid {server_pid})"
         run_log = read_run(job["mcap_path"])
