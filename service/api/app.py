@@ -667,7 +667,8 @@ def create_app(
 
     @secured.post(
         "/checks", tags=["service"],
-        responses={409: {"description": "a job drives the robot (or another check runs)"}},
+        responses={409: {"description": "a job drives the robot (or another check runs)"},
+                   503: {"description": "the service is stopping, or cannot write its log"}},
     )
     async def check_cell(response: Response) -> Any:
         """The read-only pre-flight of ``handeye check``: connection, remote control, robot
@@ -678,7 +679,9 @@ def create_app(
 
         def checked() -> dict:
             with jobs.holding_robot("a cell check"):
-                return run_checks(config, log_dir=Path(config.output.dir)).to_json()
+                log_dir = Path(config.output.dir) / "checks"
+                log_dir.mkdir(parents=True, exist_ok=True)
+                return run_checks(config, log_dir=log_dir).to_json()
 
         try:
             report = await run_in_threadpool(checked)
@@ -686,6 +689,8 @@ def create_app(
             return JSONResponse({"detail": str(e)}, status_code=409)
         except ServiceStoppingError as e:
             raise HTTPException(503, str(e)) from None
+        except OSError as e:
+            raise HTTPException(503, f"the cell check could not start: {e.strerror}") from None
         report["checked_at"] = iso(clock())
         return report
 

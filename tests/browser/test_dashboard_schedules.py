@@ -37,11 +37,17 @@ def page(tmp_path_factory):
         server.stop()
 
 
-def _rows(driver):
-    from selenium.webdriver.common.by import By
-
-    return {r.get_attribute("data-name"): r
-            for r in driver.find_elements(By.CSS_SELECTOR, "#schedule-table tbody tr")}
+def _rows(driver) -> dict[str, dict]:
+    """The schedule table as the page shows it now: ``{name: {cron, mode, enabled}}``
+    (read in one script, so a re-render in between cannot leave stale elements)."""
+    return driver.execute_script("""
+        const out = {};
+        for (const tr of document.querySelectorAll('#schedule-table tbody tr')) {
+          out[tr.dataset.name] = {cron: tr.querySelector('.cron').value,
+                                  mode: tr.querySelector('.mode').value,
+                                  enabled: tr.querySelector('.enabled').checked};
+        }
+        return out;""")
 
 
 def _wait_for(predicate, timeout_s: float = 10.0):
@@ -67,8 +73,7 @@ def test_a_schedule_added_in_the_form_appears_with_its_next_run(page):
     driver, _ = page
     _submit(driver, "nightly", "0 2 * * *")
     assert _wait_for(lambda: "nightly" in _rows(driver))
-    assert _rows(driver)["nightly"].find_element("css selector", ".cron").get_attribute(
-        "value") == "0 2 * * *"
+    assert _rows(driver)["nightly"]["cron"] == "0 2 * * *"
 
 
 def test_an_impossible_cron_is_refused_with_the_service_s_reason(page):
@@ -86,11 +91,11 @@ def test_a_schedule_edited_in_its_row_is_saved(page):
     driver, server = page
     _submit(driver, "weekly", "0 3 * * 1")
     assert _wait_for(lambda: "weekly" in _rows(driver))
-    row = _rows(driver)["weekly"]
-    cron = row.find_element("css selector", ".cron")
-    cron.clear()
-    cron.send_keys("30 4 * * 1")
-    row.find_element("css selector", ".save").click()
+    time.sleep(0.5)  # let the table settle after the save's re-render
+    driver.execute_script("""
+        const tr = document.querySelector('#schedule-table tr[data-name="weekly"]');
+        tr.querySelector('.cron').value = '30 4 * * 1';
+        tr.querySelector('.save').click();""")
     assert _wait_for(lambda: any(
         s["name"] == "weekly" and s["cron"] == "30 4 * * 1"
         for s in httpx.get(server.url + "/schedules").json()))
