@@ -287,13 +287,14 @@ def write_ros_camera_info(path: str | Path, intrinsics: Intrinsics,
     return path
 
 
-def write_opencv_yaml(path: str | Path, intrinsics: Intrinsics) -> Path:
+def write_opencv_yaml(path: str | Path, intrinsics: Intrinsics,
+                      rms_px: float | None = None) -> Path:
     """Write ``intrinsics`` as OpenCV FileStorage YAML with ``cv2.FileStorage``.
 
     Keys as OpenCV's calibration sample writes them: ``image_width``,
     ``image_height``, ``camera_matrix`` (3x3), ``distortion_coefficients``
     (n x 1), plus ``distortion_model`` (ours: plumb_bob, rational_polynomial,
-    fisheye).
+    fisheye) and, from a calibration, ``avg_reprojection_error`` [px].
     """
     path = Path(path)
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_FORMAT_YAML)
@@ -306,6 +307,8 @@ def write_opencv_yaml(path: str | Path, intrinsics: Intrinsics) -> Path:
         fs.write("distortion_coefficients",
                  np.asarray(intrinsics.dist, dtype=np.float64).reshape(-1, 1))
         fs.write("distortion_model", str(intrinsics.model))
+        if rms_px is not None:
+            fs.write("avg_reprojection_error", float(rms_px))
     finally:
         fs.release()
     return path

@@ -210,12 +210,7 @@ class JobManager:
             if n_poses is None:
                 n_poses = self.config.api.verify.n_poses
         with self._lock:
-            if self.stopping:
-                raise ServiceStoppingError(f"{self.stopping}: no new run starts")
-            if self._active_id is not None:
-                raise RobotBusyError(self._active_id)
-            if self._holder is not None:
-                raise RobotBusyError(None, by=self._holder)
+            self._raise_if_busy("no new run starts")
             job_id = uuid.uuid4().hex
             options = {
                 "mode": mode, "n_poses": n_poses, "speed_scale": speed_scale,
@@ -246,17 +241,21 @@ class JobManager:
         thread.start()
         return job_id
 
+    def _raise_if_busy(self, refused: str) -> None:
+        """Under ``self._lock``: refuse while the service stops or the robot is taken."""
+        if self.stopping:
+            raise ServiceStoppingError(f"{self.stopping}: {refused}")
+        if self._active_id is not None:
+            raise RobotBusyError(self._active_id)
+        if self._holder is not None:
+            raise RobotBusyError(None, by=self._holder)
+
     @contextlib.contextmanager
     def holding_robot(self, what: str) -> Iterator[None]:
         """Keep runs from starting while ``what`` (a read-only cell check) talks to the
         controller; :class:`RobotBusyError` when a job or another check has it."""
         with self._lock:
-            if self.stopping:
-                raise ServiceStoppingError(f"{self.stopping}: the cell is not checked now")
-            if self._active_id is not None:
-                raise RobotBusyError(self._active_id)
-            if self._holder is not None:
-                raise RobotBusyError(None, by=self._holder)
+            self._raise_if_busy("the cell is not checked now")
             self._holder = what
         try:
             yield

@@ -37,14 +37,11 @@ import numpy as np
 from planner.models import URModel, get_model
 from service import procs
 from service.robot.base import ProtectiveStop, Robot, RobotConnectionError, RobotError, RobotState
+from service.robot.controller_state import ROBOT_MODES
 
 # planner.kinematics and solver.transforms (scipy) are imported where they are
 # used: the spawned worker imports this module and should start fast.
 
-ROBOT_MODES = {
-    -1: "NO_CONTROLLER", 0: "DISCONNECTED", 1: "CONFIRM_SAFETY", 2: "BOOTING", 3: "POWER_OFF",
-    4: "POWER_ON", 5: "IDLE", 6: "BACKDRIVE", 7: "RUNNING", 8: "UPDATING_FIRMWARE",
-}  # fmt: skip
 PROTECTIVE_STOP_BIT = 2
 EMERGENCY_STOP_BIT = 7
 VIOLATION_BIT = 8

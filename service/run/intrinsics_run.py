@@ -252,12 +252,8 @@ def write_intrinsics_files(outcome: IntrinsicsOutcome, out_dir: str | Path,
     Returns the paths by kind: ``ros_camera_info``, ``opencv_yaml``,
     ``config_camera_block``, ``coverage_png``.
     """
-    from service.camera_files import (
-        config_camera_block,
-        write_coverage_png,
-        write_opencv_yaml,
-        write_ros_camera_info,
-    )
+    from service.camera_files import config_camera_block, write_coverage_png
+    from service.intrinsics_io import write_opencv_yaml, write_ros_camera_info
 
     report = outcome.report
     out = Path(out_dir)

@@ -47,6 +47,7 @@ from scipy.spatial.transform import Rotation
 from planner.kinematics import fk, fk_frames, ik_nearest
 from planner.models import get_model
 from planner.motion import leading_joint_speed
+from service.robot.controller_state import ROBOT_MODES, SAFETY_MODES
 from service.sim import states
 from service.sim.rtde_motion import (
     ErrorModel,
@@ -78,14 +79,6 @@ POLYSCOPE_VERSION = "URSoftware 5.15.0.117393 (Feb 12 2024)"
 SERIAL_NUMBER = "20235500917"
 HOME_Q = (0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0)
 
-ROBOT_MODES = {
-    -1: "NO_CONTROLLER", 0: "DISCONNECTED", 1: "CONFIRM_SAFETY", 2: "BOOTING", 3: "POWER_OFF",
-    4: "POWER_ON", 5: "IDLE", 6: "BACKDRIVE", 7: "RUNNING", 8: "UPDATING_FIRMWARE",
-}  # fmt: skip
-SAFETY_MODES = {
-    1: "NORMAL", 2: "REDUCED", 3: "PROTECTIVE_STOP", 4: "RECOVERY", 5: "SAFEGUARD_STOP",
-    6: "SYSTEM_EMERGENCY_STOP", 7: "ROBOT_EMERGENCY_STOP", 8: "VIOLATION", 9: "FAULT",
-}  # fmt: skip
 RUNTIME_STATES = {
     0: "STOPPING",
     1: "STOPPED",

@@ -24,17 +24,9 @@ from numpy.typing import NDArray
 
 from planner.kinematics import fk
 from planner.models import URModel
+from planner.motion import trapezoid_duration_s
 
 Array = NDArray[np.float64]
-
-
-def trapezoid_duration(distance: float, v: float, a: float) -> float:
-    """Duration [s] of a rest-to-rest trapezoidal profile over ``distance``."""
-    if distance <= 0.0:
-        return 0.0
-    if distance >= v * v / a:
-        return distance / v + v / a
-    return 2.0 * math.sqrt(distance / a)
 
 
 def trapezoid_sample(t: float, distance: float, v: float, a: float) -> tuple[float, float, float]:
@@ -46,7 +38,7 @@ def trapezoid_sample(t: float, distance: float, v: float, a: float) -> tuple[flo
     else:
         t_acc = math.sqrt(distance / a)
         v_peak = a * t_acc
-    total = trapezoid_duration(distance, v, a)
+    total = trapezoid_duration_s(distance, v, a)
     t = min(max(t, 0.0), total)
     if t < t_acc:
         return 0.5 * a * t * t, a * t, a
@@ -98,7 +90,7 @@ class JointMove(Motion):
         self.direction = dq / self.distance if self.distance > 0 else np.zeros(6)
         self.v, self.a = v, a
         self.t_start = t_start
-        self.t_end = t_start + trapezoid_duration(self.distance, v, a)
+        self.t_end = t_start + trapezoid_duration_s(self.distance, v, a)
 
     def sample(self, t: float) -> tuple[Array, Array, Array]:
         if t >= self.t_end:
@@ -119,7 +111,7 @@ class JointPath(Motion):
         self.q_end = self.Q[-1]
         self.length, self.v, self.a = length, v, a
         self.t_start = t_start
-        self.t_end = t_start + trapezoid_duration(length, v, a)
+        self.t_end = t_start + trapezoid_duration_s(length, v, a)
 
     def sample(self, t: float) -> tuple[Array, Array, Array]:
         if t >= self.t_end or self.length <= 0.0:
