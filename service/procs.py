@@ -156,7 +156,8 @@ def _exec_identity(pid: int, timeout_s: float = EXEC_WAIT_S) -> ProcessIdentity 
     deadline = time.monotonic() + timeout_s
     while True:
         ident = identity(pid)
-        if ident is None or own is None or ident.cmdline != own.cmdline:
+        # an empty command line: the new program is still being loaded (exec in progress)
+        if ident is None or own is None or (ident.cmdline and ident.cmdline != own.cmdline):
             return ident
         if time.monotonic() > deadline:
             return ident

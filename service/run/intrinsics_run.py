@@ -7,8 +7,9 @@ camera/target pose, plans views of the target over the whole image
 (:mod:`planner.intrinsics_views`: corners and borders, three distances,
 tilts about both image axes), keeps those with an inverse-kinematics
 solution inside the envelope whose joint-space legs pass
-:func:`planner.safety.check_path`, visits them in a short tour, and fits the
-camera model to every view (:func:`solver.intrinsics_report.calibrate_intrinsics`).
+:func:`planner.paths.check_joint_path` (the calibration run's own check),
+visits them in a short tour, and fits the camera model to every view
+(:func:`solver.intrinsics_report.calibrate_intrinsics`).
 
 From images (:func:`intrinsics_from_images`): the same fit on a folder of
 images taken by hand.
@@ -32,7 +33,6 @@ import yaml
 from planner.intrinsics_views import intrinsics_view_candidates, select_views
 from planner.kinematics import ik_nearest
 from planner.ordering import order_tour, travel_time_matrix
-from planner.safety import check_path
 from service.camera.base import CameraError
 from service.camera.folder import _natural_key
 from service.config import CellConfig, ConfigError, parse_config
@@ -168,13 +168,11 @@ class _IntrinsicsRun(_Run):
         for node in tour[1:]:
             q = nodes[node]
             v = chosen[node - 1]
-            if check_path(self.model, q_prev, q, self.q_home, self.envelope,
-                          T_base_camera=self._camera_in_base_estimate()) is not None:
+            if not self.path_check(q, q_from=q_prev).safe:  # the run's own check of the leg
                 continue
             out.append((f"view {len(out) + 1} ({v.tilt}, {v.distance_m:.2f} m)", q))
             q_prev = q
-        if out and check_path(self.model, q_prev, self.q_home, self.q_home, self.envelope,
-                              T_base_camera=self._camera_in_base_estimate()) is not None:
+        if out and not self.path_check(self.q_home, q_from=q_prev).safe:
             out.pop()
         return out
 

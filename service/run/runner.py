@@ -23,7 +23,6 @@ from planner.kinematics import fk, fk_frames
 from planner.models import get_model
 from planner.motion import check_speed_scale
 from planner.plan import Plan, PlanningError, plan_poses
-from planner.safety import check_configuration
 from service.camera.base import Camera, CameraError, Frame, check_frame
 from service.config import CellConfig
 from service.formats import ros_frames_from_config, transform_formats
@@ -237,11 +236,10 @@ class _Run:
 
     # --- motion -------------------------------------------------------------
     def _static_check(self, q: Array) -> str | None:
-        T_base_camera = self._camera_in_base_estimate()
-        return check_configuration(
-            self.model, q, self.q_home, self.envelope, T_base_camera=T_base_camera,
-            target_points_base=self._target_points_base(q),
-        )
+        """The check of the configuration ``q`` alone, with the same bodies as every move
+        (links, the camera body or target plate on the flange, the camera keep-out)."""
+        q = np.asarray(q, dtype=float)
+        return self.path_check(q, q_from=q).reason
 
     def _camera_in_base_estimate(self) -> Array | None:
         return self.X_guess if self.config.setup == "eye_to_hand" else None

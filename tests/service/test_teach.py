@@ -43,7 +43,9 @@ def test_teach_records_home_and_the_box_by_freedrive_into_a_new_file(tmp_path, c
     original = path.read_text()
     home = np.asarray(load_config(path).robot.home_joints_rad)
     new_home = home + np.array([0.1, -0.05, 0.05, 0.0, 0.0, 0.2])
-    corners = [home + np.array([0.3, 0.1, 0, 0, 0, 0]), home + np.array([-0.3, -0.1, 0.2, 0, 0, 0])]
+    # a box around the new home's flange and target (the taught config is checked)
+    corners = [home + np.array([0.5, 0.2, -0.6, 0, 0, 0]),
+               home + np.array([-0.5, -0.2, 0.6, 0, 0, 0])]
     poses = [new_home, *corners]
     seen = []
 

@@ -15,6 +15,7 @@ let lastFrameSeq = null;
 let frameTimes = [];
 let lastFrameAt = 0;
 let poseTimes = [];
+let robotChecked = null;  // the robot pill from the last cell check: {text, kind, at}
 
 function askToken() {
   const t = window.prompt("API token of this service (on the service's computer: handeye token)");
@@ -78,7 +79,9 @@ async function refreshStatus() {
   try {
     health = await apiJson("/health");
     pill("st-service", `service ${health.version}`, "ok");
-    pill("st-robot", health.robot_busy ? "robot: running a job" : "robot: idle", health.robot_busy ? "warn" : "ok");
+    if (health.robot_busy) pill("st-robot", "robot: running a job", "warn");
+    else if (robotChecked) pill("st-robot", `${robotChecked.text} · idle (checked ${age(robotChecked.at)} ago)`, robotChecked.kind);
+    else pill("st-robot", "robot: idle (not checked yet)", "");
     if (health.active_job_id && !currentJob) followJob(health.active_job_id);
   } catch (e) {
     pill("st-service", "service unreachable", "bad");
@@ -305,7 +308,9 @@ function showCheck(report) {
   const mode = report.items.find((i) => /robot mode|safety/.test(i.name));
   if (connection) {
     const ok = connection.status === "pass";
-    pill("st-robot", ok ? `robot: connected${mode ? ", " + mode.message : ""}` : "robot: not reachable", ok ? "ok" : "bad");
+    robotChecked = { text: ok ? `robot: connected${mode ? ", " + mode.message : ""}` : "robot: not reachable",
+                     kind: ok ? "ok" : "bad", at: report.checked_at || new Date().toISOString() };
+    pill("st-robot", robotChecked.text, robotChecked.kind);
   }
   const cam = report.items.find((i) => i.name === "camera");
   if (cam) pill("st-camera", `camera: ${cam.status === "pass" ? "streaming" : cam.status}`, cam.status === "pass" ? "ok" : "bad");
