@@ -44,6 +44,10 @@ class FolderCamera(Camera):
     last_path : the file of the latest frame.
     """
 
+    #: every grab takes the next image: frames are a sequence, not a live stream, so
+    #: nothing but the capture of a station may grab (the live view does not)
+    live: bool = False
+
     def __init__(
         self, folder: str | Path, intrinsics: Intrinsics | None = None, pattern: str = "*.png"
     ):

@@ -296,6 +296,8 @@ class _Run:
         """Grab, detect and hand one frame to the live view while the arm moves; a
         camera hiccup here only costs that frame (capture has its own grab)."""
         camera = getattr(self.camera, "camera", self.camera)  # past the fault injector
+        if not getattr(camera, "live", True):  # a folder of images: each grab uses one up
+            return
         try:
             frame = camera.grab()
             det, _ = detect_target_with_reason(frame.image, self.spec)

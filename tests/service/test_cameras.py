@@ -341,3 +341,22 @@ def test_open_camera_builds_the_folder_driver_relative_to_the_config(tmp_path):
 def test_open_camera_refuses_the_sim_driver():
     with pytest.raises(CameraError, match="SimCamera"):
         open_camera(CameraConfig(driver="sim", width=16, height=12))
+
+
+def test_the_live_view_never_takes_an_image_of_a_folder_camera(tmp_path):
+    """A folder camera's images are a sequence: grabbing one for the live view while the
+    arm moves would shift every later station's image."""
+    from types import SimpleNamespace
+
+    from service.camera.folder import FolderCamera
+    from service.run.runner import _Run
+
+    for i in range(2):
+        cv2.imwrite(str(tmp_path / f"img{i}.png"), np.full((8, 8), 10 * i, np.uint8))
+    camera = FolderCamera(tmp_path)
+    shown = []
+    stub = SimpleNamespace(camera=camera, spec=None,
+                           options=SimpleNamespace(on_frame=shown.append),
+                           _send_live=lambda *a, **k: shown.append(a))
+    _Run._show_live(stub, "moving to pose 1")
+    assert shown == [] and camera.grab().index == 0
