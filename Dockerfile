@@ -1,12 +1,16 @@
 # handeye's REST service (the simulated cell by default).
 #
 #   docker build -t handeye .
-#   docker run -p 8000:8000 -v handeye-data:/data -e HANDEYE_TOKEN=<secret> handeye
+#   docker run -p 8000:8000 -v handeye-data:/data [-e HANDEYE_TOKEN=<secret>] handeye
 #
-# HANDEYE_TOKEN is required: the service listens on 0.0.0.0 in the container and
-# refuses to start without a token (every POST/PUT/DELETE then needs
-# "Authorization: Bearer <secret>"). For a real cell mount its config and point
-# --config at it, e.g. -v /etc/handeye/cell.yaml:/app/configs/cell.yaml:ro.
+# The dashboard is at http://localhost:8000/. Every POST/PUT/DELETE needs
+# "Authorization: Bearer <token>": HANDEYE_TOKEN, or the token the service
+# generates at its first start (printed once in the container's log, stored
+# owner-only next to the database in /data; `handeye token` prints it). The
+# service listens on 0.0.0.0 in the container, so reads need the token too
+# (api.read_requires_token); clients that reach it by the machine's name or
+# address need that name in api.allowed_hosts. For a real cell mount its config
+# and point --config at it, e.g. -v /etc/handeye/cell.yaml:/app/configs/cell.yaml:ro.
 # Relative paths in the config (api.db_path, output.dir) resolve under /data.
 FROM python:3.11-slim
 
