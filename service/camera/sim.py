@@ -73,6 +73,7 @@ class SimCamera(Camera):
         self.stale_frames: set[int] = set()
         self.last_T_camera_target: np.ndarray | None = None
         self._rng = np.random.default_rng(seed)
+        self._preview_rng = np.random.default_rng(seed + 1)
         self._index = 0
         self._previous: Frame | None = None
         self._closed = False
@@ -105,6 +106,25 @@ class SimCamera(Camera):
             frame = Frame(image, t_ns, index)
         self._previous = frame
         return frame
+
+    def preview(self, width_px: int = 640) -> Frame:
+        """A quick frame for the live view, never a captured one: the target at the
+        pose the truth source reports now, rendered about ``width_px`` wide with no
+        image-formation effects (the full model costs ~0.2 s a frame). Frame
+        counters, stale/black fault injection and the capture noise are untouched."""
+        if self._closed:
+            raise CameraError("simulated camera is closed")
+        intr = self._intrinsics
+        s = min(1.0, width_px / float(intr.width))
+        K = np.array(intr.K, dtype=float)
+        K[:2] *= s
+        small = Intrinsics(K=K, dist=intr.dist, width=max(1, round(intr.width * s)),
+                           height=max(1, round(intr.height * s)), model=intr.model)
+        t_ns = time.time_ns()
+        T_ct = self.true_T_camera_target(self.truth_source())
+        image = render_target(self.target, small, T_ct, None, rng=self._preview_rng,
+                              formation=ImageFormation(ideal=True))
+        return Frame(image, t_ns, -1)
 
     def close(self) -> None:
         self._closed = True

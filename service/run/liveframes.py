@@ -1,7 +1,8 @@
 """Live camera frames for the operator's screen: the latest frame of a run as a JPEG.
 
-During every move the sequencer grabs a frame every ``LIVE_PERIOD_S`` and at
-each station it shows the captured one, each with the detected corners drawn,
+During every move the sequencer grabs a frame every ``LIVE_PERIOD_S`` (the
+camera's quick preview where it has one, detected at the live view's size) and
+at each station it shows the captured one, each with the detected corners drawn,
 and hands the JPEG to the run's ``on_frame`` sink (the REST service keeps the
 latest per job for the dashboard). The frames shown are never the ones the
 calibration uses: capture keeps its own grab after the arm has settled.
@@ -15,9 +16,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from solver.problem import Detection
+from solver.detection import detect_target_with_reason, to_gray
+from solver.problem import Detection, TargetSpec
+from solver.targets import inner_corner_grid
 
-LIVE_PERIOD_S = 0.15
+LIVE_PERIOD_S = 0.1
 LIVE_WIDTH_PX = 640
 
 FrameSink = Callable[["LiveFrame"], None]
@@ -39,6 +42,26 @@ class LiveFrame:
     label: str
     corners: int
     station: bool
+
+
+def live_detection(image: np.ndarray, spec: TargetSpec) -> Detection | None:
+    """The target's features in a live-view frame, quickly: a checkerboard's coarse
+    inner corners (``findChessboardCorners`` with its fast check, no refinement: the
+    live view shows where the board is, it measures nothing); other targets through
+    the full detector. The target points are left zero."""
+    if spec.type != "checkerboard":
+        det, _ = detect_target_with_reason(image, spec)
+        return det
+    gray = to_gray(image)
+    if gray is None:
+        return None
+    nx, ny = inner_corner_grid(spec)
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
+    ok, corners = cv2.findChessboardCorners(gray, (nx, ny), flags=flags)
+    if not ok or corners is None:
+        return None
+    pts = corners.reshape(-1, 2).astype(float)
+    return Detection(pts, np.zeros((len(pts), 3)), None)
 
 
 def annotated_jpeg(image: np.ndarray, detection: Detection | None, label: str = "") -> bytes:

@@ -17,6 +17,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Literal
 
+import cv2
 import numpy as np
 
 from planner.kinematics import fk, fk_frames
@@ -38,7 +39,14 @@ from service.run.cell import (
     tool_body_sizes,
 )
 from service.run.events import Event, EventSink
-from service.run.liveframes import LIVE_PERIOD_S, FrameSink, LiveFrame, annotated_jpeg
+from service.run.liveframes import (
+    LIVE_PERIOD_S,
+    LIVE_WIDTH_PX,
+    FrameSink,
+    LiveFrame,
+    annotated_jpeg,
+    live_detection,
+)
 from service.run.motion import HOME_ADVICE, MoveGuard
 from service.run.pipeline import prepare, result_json, solve
 from service.run.planfile import plan_document, plan_estimates, plan_from_document, recheck_plan
@@ -299,11 +307,15 @@ class _Run:
         if not getattr(camera, "live", True):  # a folder of images: each grab uses one up
             return
         try:
-            frame = camera.grab()
-            det, _ = detect_target_with_reason(frame.image, self.spec)
+            frame = getattr(camera, "preview", camera.grab)()
+            image = frame.image
+            scale = min(1.0, LIVE_WIDTH_PX / image.shape[1])
+            if scale < 1.0:  # detect at the live view's size: fast enough for >= 5 frames/s
+                image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+            det = live_detection(image, self.spec)
         except Exception:
             return
-        self._send_live(frame.image, det, label, station=False)
+        self._send_live(image, det, label, station=False)
 
     def _send_live(self, image: Array, det: Detection | None, label: str, station: bool) -> None:
         try:

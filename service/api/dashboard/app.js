@@ -4,7 +4,7 @@
 
 const $ = (id) => document.getElementById(id);
 const TOKEN_KEY = "handeye-token";
-const FRAME_PERIOD_MS = 150;
+const FRAME_PERIOD_MS = 100;
 let token = sessionStorage.getItem(TOKEN_KEY) || "";
 let health = null;
 let currentJob = null;
