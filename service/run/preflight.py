@@ -140,7 +140,6 @@ def _camera_items(config: CellConfig, sim, robot, report: CheckReport):
 
 def _geometry_items(config: CellConfig, robot, camera, report: CheckReport) -> None:
     from planner.models import get_model
-    from planner.safety import check_configuration
     from service.run.cell import envelope_of, tool_body_sizes
     from service.run.motion import MoveGuard
     from solver.detection import detect_target_with_reason
@@ -149,8 +148,9 @@ def _geometry_items(config: CellConfig, robot, camera, report: CheckReport) -> N
     home = np.asarray(config.robot.home_joints_rad, dtype=float)
     env = envelope_of(config)
     X, Y = config.guesses()
-    T_base_camera = X if config.setup == "eye_to_hand" else None
-    reason = check_configuration(model, home, home, env, T_base_camera=T_base_camera)
+    guard = MoveGuard(config.setup, model, home, env, config.target.spec(), X, Y,
+                      tool_bodies=tool_body_sizes(config))  # the run's own checks
+    reason = guard.check(home, home).reason
     if reason:
         report.add("envelope", "fail", f"the home pose violates the envelope: {reason}",
                    "fix robot.home_joints_rad or the envelope (handeye teach records home)")
@@ -169,9 +169,7 @@ def _geometry_items(config: CellConfig, robot, camera, report: CheckReport) -> N
         report.add("path to home", "fail", "the arm's joints are unknown",
                    "connect to the controller first")
     else:
-        guard = MoveGuard(config.setup, model, home, env, config.target.spec(), X, Y,
-                          tool_bodies=tool_body_sizes(config))
-        why = guard.check(np.asarray(q, dtype=float), home).reason  # the run's own check
+        why = guard.check(np.asarray(q, dtype=float), home).reason
         if why:
             report.add("path to home", "fail", f"the path from here to home is not safe: {why}",
                        "jog the arm near home first, or run handeye teach")
