@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -276,18 +275,21 @@ class _Run:
             raise RobotError(f"refusing to move to {label}: {verdict.reason}{advice}")
         done = threading.Event()
 
-        def watch() -> None:
-            next_frame = time.monotonic()
+        def watch() -> None:  # nothing else in this loop: a cancel stops the arm at once
             while not done.wait(0.004):
                 if self.cancel.is_set():
                     self.robot.stop()
                     return
-                if self.options.on_frame is not None and time.monotonic() >= next_frame:
-                    next_frame = time.monotonic() + LIVE_PERIOD_S
-                    self._show_live(f"moving to {label}")
 
-        w = threading.Thread(target=watch, daemon=True)
-        w.start()
+        def live() -> None:  # its own thread: a slow camera never delays the cancel
+            while not done.wait(LIVE_PERIOD_S):
+                self._show_live(f"moving to {label}")
+
+        threads = [threading.Thread(target=watch, daemon=True)]
+        if self.options.on_frame is not None:
+            threads.append(threading.Thread(target=live, daemon=True))
+        for th in threads:
+            th.start()
         try:
             self.robot.move_joints(q, self.speed, self.accel)
         except RobotError:
@@ -296,7 +298,8 @@ class _Run:
             raise
         finally:
             done.set()
-            w.join()
+            for th in threads:
+                th.join()
         self.check_cancel()
 
     # --- live view ----------------------------------------------------------
