@@ -20,6 +20,7 @@ disk full
 from __future__ import annotations
 
 import argparse
+import resource
 import sys
 import tempfile
 import time
@@ -31,6 +32,7 @@ sys.path.insert(0, str(ROOT))
 from service.log.logreader import read_run  # noqa: E402
 from tests.api.lifecycle_fixtures import (  # noqa: E402
     SizeLimitedArea,
+    cpu_seconds,
     job_run_s,
     proc_stats,
     run_to_end,
@@ -72,16 +74,31 @@ def run_load(tmp: Path, n_readers: int, body: dict, time_scale: float, poll_s: f
     try:
         print(f"\n## load: {n_readers} concurrent readers during a run {body or ''}, "
               f"pollers every {poll_s} s, time scale {time_scale}")
-        plain = run_to_end(server, **body)
-        watched = watched_run(server, n_readers, poll_s=poll_s, **body)
+        pid = server.proc.pid
+
+        def measured(fn):
+            s0, h0 = cpu_seconds(pid), resource.getrusage(resource.RUSAGE_SELF)
+            out = fn()
+            s1, h1 = cpu_seconds(pid), resource.getrusage(resource.RUSAGE_SELF)
+            harness = (h1.ru_utime + h1.ru_stime) - (h0.ru_utime + h0.ru_stime)
+            return out, (s1.own - s0.own, s1.children - s0.children, harness)
+
+        plain, cpu0 = measured(lambda: run_to_end(server, **body))
+        watched, cpu1 = measured(lambda: watched_run(server, n_readers, poll_s=poll_s, **body))
         t0, t1 = job_run_s(plain), job_run_s(watched.job)
         print(f"{'run':>10} {'state':>10} {'run_s':>7} {'readers':>8} {'requests':>9} "
-              f"{'errors':>7}")
-        print(f"{'unwatched':>10} {plain['state']:>10} {t0:>7.1f} {0:>8} {0:>9} {0:>7}")
-        print(f"{'watched':>10} {watched.job['state']:>10} {t1:>7.1f} {n_readers:>8} "
-              f"{watched.requests:>9} {len(watched.errors):>7}")
+              f"{'errors':>7} {'cpu_service_s':>14} {'cpu_sim_s':>10} {'cpu_readers_s':>14}")
+        for name, job, t, n, req, err, cpu in (
+            ("unwatched", plain, t0, 0, 0, 0, cpu0),
+            ("watched", watched.job, t1, n_readers, watched.requests, len(watched.errors), cpu1),
+        ):
+            print(f"{name:>10} {job['state']:>10} {t:>7.1f} {n:>8} {req:>9} {err:>7} "
+                  f"{cpu[0]:>14.1f} {cpu[1]:>10.1f} {cpu[2]:>14.1f}")
         print(f"run time watched / unwatched: {t1 / t0:.2f}; streams that got `end`: "
               f"{sum(bool(e) for e in watched.ends)}/{len(watched.ends)}")
+        print("cpu_service_s: the service process (the run and the HTTP server); cpu_sim_s: the "
+              "simulated controller and ur_rtde's worker; cpu_readers_s: this process, whose "
+              "reader clients share the machine's cores with the service")
         for e in watched.errors[:10]:
             print("  error:", e)
     finally:

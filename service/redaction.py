@@ -12,6 +12,7 @@ and stay. Secret *values* the service knows of (the API token, from the config,
 
 from __future__ import annotations
 
+import functools
 import logging
 import re
 import threading
@@ -41,13 +42,25 @@ _TEXT_PAIR = re.compile(
 )
 _BEARER = re.compile(r"(?P<key>\bBearer\s+)(?P<q>)(?P<val>[A-Za-z0-9._~+/=-]+)")
 
+_HINT = re.compile(
+    r"token|passw(?:or)?d|passphrase|secret|api[_-]?key|credential|private[_-]?key|bearer", re.I
+)
+"""A text without any of these words has no ``key=value`` pair or credential to hide."""
+
 _lock = threading.Lock()
 _known: set[str] = set()
+_known_longest_first: tuple[str, ...] = ()
 
 
 def is_secret_key(key: object) -> bool:
     """``key`` names a credential (``api_token``, ``password``, ``client_secret``...)."""
-    return isinstance(key, str) and SECRET_KEY.search(key) is not None
+    return isinstance(key, str) and _names_a_secret(key)
+
+
+@functools.lru_cache(maxsize=4096)
+def _names_a_secret(key: str) -> bool:
+    # records are redacted on every read: their few hundred keys come from a small set
+    return SECRET_KEY.search(key) is not None
 
 
 def register_secret(value: str | None) -> None:
@@ -56,14 +69,16 @@ def register_secret(value: str | None) -> None:
     Values shorter than :data:`MIN_SECRET_LEN` characters are not registered
     (replacing them everywhere would garble text); keys still hide them.
     """
+    global _known_longest_first
     if isinstance(value, str) and len(value) >= MIN_SECRET_LEN:
         with _lock:
             _known.add(value)
+            _known_longest_first = tuple(sorted(_known, key=len, reverse=True))
 
 
 def known_secrets() -> tuple[str, ...]:
-    with _lock:
-        return tuple(sorted(_known, key=len, reverse=True))
+    """The registered secret values, longest first (so a longer one is hidden whole)."""
+    return _known_longest_first
 
 
 def redact_text(text: str, extra: Iterable[str] = ()) -> str:
@@ -74,6 +89,8 @@ def redact_text(text: str, extra: Iterable[str] = ()) -> str:
     for value in (*known_secrets(), *(e for e in extra if len(e) >= MIN_SECRET_LEN)):
         if value in text:
             text = text.replace(value, REDACTED)
+    if _HINT.search(text) is None:
+        return text
     for pattern in (_TEXT_PAIR, _BEARER):
         text = pattern.sub(_hide_match, text)
     return text
@@ -194,7 +211,14 @@ def _occurs_as_value(value: str, text: str) -> bool:
 
 
 class _Redactor:
-    """A log record factory that formats each record's message and hides secrets."""
+    """A log record factory that hides secrets in each record's message.
+
+    A record whose formatted message holds no secret keeps its ``msg`` and ``args``
+    untouched: formatters that read the arguments (uvicorn's access log unpacks
+    them) keep working. One that holds a secret gets its string arguments redacted
+    one by one where that suffices, and otherwise the formatted, redacted message
+    with no arguments.
+    """
 
     def __init__(self, inner):
         self.inner = inner
@@ -205,11 +229,25 @@ class _Redactor:
             message = record.getMessage()
         except Exception:  # a broken format string: leave it to the handler to report
             return record
-        record.msg = redact_text(message)
-        record.args = None
+        hidden = redact_text(message)
+        if hidden != message:
+            _hide_in_record(record, hidden)
         if record.exc_info and not record.exc_text:
             record.exc_text = redact_text(logging.Formatter().formatException(record.exc_info))
         return record
+
+
+def _hide_in_record(record: logging.LogRecord, hidden_message: str) -> None:
+    if isinstance(record.args, tuple) and record.args:
+        msg = redact_text(str(record.msg))
+        args = tuple(redact_text(a) if isinstance(a, str) else a for a in record.args)
+        try:
+            if msg % args == hidden_message:
+                record.msg, record.args = msg, args
+                return
+        except (TypeError, ValueError):
+            pass
+    record.msg, record.args = hidden_message, None
 
 
 def install_log_redaction() -> None:

@@ -887,21 +887,18 @@ async def _sse(store: Store, jobs: JobManager, job_id: str, after: int,
     stop_deadline: float | None = None
     while True:
         seen = jobs.changes
-        job = store.get_job(job_id)
+        state, error = store.job_state(job_id) or (None, None)
         for e in store.events(job_id, after):
             after = e["id"]
             yield _sse_frame(e["kind"],
                              view({k: e[k] for k in ("kind", "message", "data", "t_s")}), e["id"])
-        if job is None or job["state"] in FINAL_STATES:
-            yield _sse_frame("end", view({
-                "id": job_id, "state": job["state"] if job else None,
-                "error": job["error"] if job else None,
-            }))
+        if state is None or state in FINAL_STATES:
+            yield _sse_frame("end", view({"id": job_id, "state": state, "error": error}))
             return
         if jobs.stopping:
             stop_deadline = stop_deadline or time.monotonic() + SSE_STOP_WAIT_S
             if time.monotonic() > stop_deadline:
-                yield _sse_frame("end", {"id": job_id, "state": job["state"],
+                yield _sse_frame("end", {"id": job_id, "state": state,
                                          "error": f"{jobs.stopping}; the job is still stopping"})
                 return
         waited = 0.0
@@ -940,9 +937,25 @@ def serve(config_path: str, host: str = "127.0.0.1", port: int = 8000) -> int:
     if app.state.api_token.created:
         print(first_start_notice(app.state.api_token), file=sys.stderr, flush=True)
     _end_stale_children(config)
-    _run_stop_first(app, uvicorn.Config(app, host=host, port=port, log_level="info",
-                                        timeout_graceful_shutdown=5))
+    server_config = uvicorn.Config(app, host=host, port=port, log_level="info",
+                                   timeout_graceful_shutdown=5)
+    logging.getLogger("uvicorn.access").addFilter(quiet_reads)
+    _run_stop_first(app, server_config)
     return 0
+
+
+def quiet_reads(record: logging.LogRecord) -> bool:
+    """The access log keeps what changes state and what failed, not every read.
+
+    A dashboard or a line's MES polling ``/calibrations`` and ``/transform`` would
+    otherwise write a line per request (hundreds a second under load) and drown the
+    ones that matter: who started, approved or cancelled a run, and every 4xx / 5xx.
+    """
+    args = record.args
+    if not (isinstance(args, tuple) and len(args) == 5):
+        return True
+    _, method, _, _, status = args
+    return not (method in ("GET", "HEAD") and isinstance(status, int) and status < 400)
 
 
 def _run_stop_first(app: FastAPI, config: Any) -> None:

@@ -200,6 +200,12 @@ class Store:
         rows = self._all("SELECT * FROM jobs WHERE id = ?", (job_id,))
         return _job(rows[0]) if rows else None
 
+    def job_state(self, job_id: str) -> tuple[str, str | None] | None:
+        """``(state, error)`` of a job, or ``None``: what an event stream checks after
+        every change, without decoding the job's result."""
+        rows = self._all("SELECT state, error FROM jobs WHERE id = ?", (job_id,))
+        return (rows[0]["state"], rows[0]["error"]) if rows else None
+
     def list_jobs(self, limit: int, offset: int) -> tuple[list[dict], int]:
         """A page of jobs, newest first, and the total count."""
         rows = self._all(

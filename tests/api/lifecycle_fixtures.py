@@ -147,6 +147,20 @@ def proc_stats(pid: int) -> ProcStats:
     )
 
 
+@dataclass
+class CpuSeconds:
+    """CPU time [s] (user + system) of a process and of its children it has reaped."""
+
+    own: float
+    children: float
+
+
+def cpu_seconds(pid: int) -> CpuSeconds:
+    fields = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
+    utime, stime, cutime, cstime = (int(v) / os.sysconf("SC_CLK_TCK") for v in fields[11:15])
+    return CpuSeconds(own=utime + stime, children=cutime + cstime)
+
+
 def kill_only(server: LiveServer, sig: int = signal.SIGKILL) -> None:
     """Signal the server process alone (not its process group: its children must cope)."""
     assert server.proc is not None

@@ -60,3 +60,13 @@ def test_readers_during_a_run_see_no_errors_and_the_same_end(server, soaked):
     assert len(watched.ends) == (N_READERS + 1) // 2
     assert all(e == {"id": watched.job["id"], "state": "succeeded", "error": None}
                for e in watched.ends), watched.ends
+
+
+def test_the_server_log_records_each_run_start_and_no_logging_error(server, soaked):
+    log = server.log()
+    assert "--- Logging error ---" not in log
+    assert log.count('"POST /calibrations HTTP/1.1" 202') >= N_RUNS
+
+
+def test_the_access_log_leaves_out_successful_reads(server, soaked):
+    assert '"GET /calibrations/' not in server.log()

@@ -154,6 +154,30 @@ def test_log_records_never_carry_a_registered_secret(caplog):
     assert caplog.text.count(REDACTED) == 2
 
 
+def _access_line(*args) -> str:
+    """One line as uvicorn's access log formats it (it unpacks the record's arguments)."""
+    from uvicorn.logging import AccessFormatter
+
+    install_log_redaction()
+    record = logging.getLogRecordFactory()(
+        "uvicorn.access", logging.INFO, __file__, 1, '%s - "%s %s HTTP/%s" %d', args, None)
+    return AccessFormatter("%(client_addr)s - %(request_line)s %(status_code)s",
+                           use_colors=False).format(record)
+
+
+def test_the_access_log_formats_under_redaction():
+    line = _access_line("127.0.0.1:5000", "GET", "/health", "1.1", 200)
+    assert line == '127.0.0.1:5000 - GET /health HTTP/1.1 200 OK'
+
+
+def test_a_secret_in_an_access_log_line_is_redacted():
+    from service.redaction import register_secret
+
+    register_secret(TOKEN)
+    line = _access_line("127.0.0.1:5000", "GET", f"/health?token={TOKEN}", "1.1", 200)
+    assert TOKEN not in line and line.startswith("127.0.0.1:5000 - GET /health?token=")
+
+
 def test_the_run_log_intrinsics_are_unaffected(tmp_path):
     log = read_run(_record(tmp_path / "run.mcap", frames=2))
     assert log.intrinsics.width == INTR.width and len(log.samples) == 2
