@@ -69,11 +69,14 @@ def run_soak(tmp: Path, n_runs: int, body: dict, time_scale: float) -> None:
         server.stop()
 
 
-def run_load(tmp: Path, n_readers: int, body: dict, time_scale: float, poll_s: float) -> None:
-    server = LiveServer(write_cell_yaml(tmp / "load", time_scale=time_scale)).start()
+def run_load(tmp: Path, n_readers: int, body: dict, time_scale: float, poll_s: float,
+             http_nice: int | None) -> None:
+    api = {} if http_nice is None else {"api": {"http_nice": http_nice}}
+    server = LiveServer(write_cell_yaml(tmp / "load", time_scale=time_scale, **api)).start()
     try:
         print(f"\n## load: {n_readers} concurrent readers during a run {body or ''}, "
-              f"pollers every {poll_s} s, time scale {time_scale}")
+              f"pollers every {poll_s} s, time scale {time_scale}, api.http_nice "
+              f"{'(config default)' if http_nice is None else http_nice}")
         pid = server.proc.pid
 
         def measured(fn):
@@ -134,6 +137,8 @@ def main() -> int:
     ap.add_argument("--readers", type=int, default=0, metavar="R", help="concurrent readers")
     ap.add_argument("--poll-s", type=float, default=0.2,
                     help="how often each polling reader asks for the job, list, transform [s]")
+    ap.add_argument("--http-nice", type=int, default=None,
+                    help="api.http_nice for the load run (default: the config's)")
     ap.add_argument("--disk-full", action="store_true", help="a run on a full output area")
     ap.add_argument("--disk-mib", type=float, default=3.0, help="size of that area [MiB]")
     ap.add_argument("--n-poses", type=int, default=None,
@@ -148,7 +153,7 @@ def main() -> int:
         if args.soak:
             run_soak(Path(tmp), args.soak, body, args.time_scale)
         if args.readers:
-            run_load(Path(tmp), args.readers, body, args.time_scale, args.poll_s)
+            run_load(Path(tmp), args.readers, body, args.time_scale, args.poll_s, args.http_nice)
         if args.disk_full:
             run_disk_full(Path(tmp), args.disk_mib, body, args.time_scale)
     return 0

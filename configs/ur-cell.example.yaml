@@ -146,6 +146,7 @@ api:
   read_requires_token: null  # null: reads need the token when served on a network address
   max_body_bytes: 1048576    # JSON bodies; larger ones get a 413
   max_upload_bytes: 268435456  # run logs uploaded to /replays
+  http_nice: 10              # the HTTP threads run this many nice steps below the run (0: same)
   verify:
     n_poses: 4
     drift_threshold_mm: 1.0

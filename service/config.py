@@ -308,7 +308,9 @@ class ApiConfig(_Strict):
     ``read_requires_token`` ``None`` means: on whenever the service listens on a
     non-loopback address. ``allowed_hosts`` / ``allowed_origins`` add to the names
     the service is bound to and to its own origin; ``max_body_bytes`` bounds JSON
-    bodies, ``max_upload_bytes`` run-log uploads.
+    bodies, ``max_upload_bytes`` run-log uploads. ``http_nice`` lowers the CPU
+    priority of the threads serving HTTP by that many nice steps below the run's
+    (0: the same priority; see ``service.api.priority``).
     """
 
     token: str | None = None
@@ -320,6 +322,7 @@ class ApiConfig(_Strict):
     allowed_origins: list[str] = []
     max_body_bytes: int = Field(1 << 20, ge=1024, le=1 << 30)
     max_upload_bytes: int = Field(256 << 20, ge=1024, le=1 << 40)
+    http_nice: int = Field(10, ge=0, le=19)
 
     @field_validator("allowed_hosts")
     @classmethod

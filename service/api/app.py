@@ -76,6 +76,7 @@ from service.api.jobs import (
 from service.api.metrics import CONTENT_TYPE, render_metrics
 from service.api.origins import bound_host_names, is_loopback
 from service.api.plots import drift_svg
+from service.api.priority import lower_this_thread
 from service.api.scheduler import CRON_PATTERN, Scheduler, iso, validate_cron
 from service.api.store import FINAL_STATES, Store, jsonable
 from service.config import CellConfig, ConfigError, check_output, config_text, load_config
@@ -329,6 +330,7 @@ def create_app(
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if scheduler_tick_s is not None:
             scheduler.start(scheduler_tick_s)
+        lower_this_thread(config.api.http_nice)  # the event loop and its worker threads
         yield
         scheduler.stop()
         await run_in_threadpool(jobs.shutdown)

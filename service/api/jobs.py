@@ -23,6 +23,7 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
+from service.api.priority import ThreadLauncher
 from service.api.store import ACTIVE_STATES, Store, jsonable
 from service.config import CellConfig
 
@@ -115,6 +116,7 @@ class JobManager:
         self._approvals: dict[str, threading.Event] = {}
         self.changes = 0
         self.stopping: str | None = None
+        self._launcher = ThreadLauncher()  # runs keep this priority, not the HTTP threads'
 
     # queries ------------------------------------------------------------------
 
@@ -238,7 +240,7 @@ class JobManager:
             self.changes += 1
             if self.stopping:  # halted while this job was being created
                 cancel.set()
-        thread.start()
+        self._launcher.start(thread)
         return job_id
 
     def _raise_if_busy(self, refused: str) -> None:
