@@ -1,6 +1,6 @@
 """The service as users run it: ``serve`` in its own process on 127.0.0.1, the
-real runner, the simulated cell (its controller on UR's fixed ports, so these
-tests never run in parallel with another sim run)."""
+real runner, the simulated cell (its controller on UR's fixed ports, on a loopback
+address of its own, so these tests can run beside another sim run)."""
 
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ import yaml
 from service.api.app import serve
 from service.config import parse_config
 from solver.transforms import transform_error
+from tests.service.sim_fixtures import free_loopback_host
 
 from .server_fixtures import LiveServer, sim_doc
 
@@ -39,6 +40,7 @@ TRUTH_TOLERANCE = 2.0
 
 def write_config(tmp_path: Path, **api: object) -> Path:
     doc = sim_doc(tmp_path, **api)
+    doc["robot"]["host"] = free_loopback_host()
     doc["sim"]["time_scale"] = 20.0
     path = tmp_path / "cell.yaml"
     path.write_text(yaml.safe_dump(doc))
