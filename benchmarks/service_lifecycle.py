@@ -10,8 +10,11 @@ soak
     the server process's open file descriptors, threads, resident memory and child processes.
 load
     One unwatched run, then one run watched by R concurrent readers (half follow its event
-    stream, half poll its record, the job list and ``/transform``); errors, requests and the
-    run time (as the server recorded it) of both.
+    stream, half poll its record, the job list and ``/transform`` every ``--poll-s``); errors,
+    requests, the run time (as the server recorded it) of both, and the CPU time of the
+    service, the simulated controller and the readers. All share this machine's cores;
+    ``--reader-nice`` runs the readers lower, standing in for clients on other machines,
+    and ``--http-nice`` sets the service's ``api.http_nice``.
 disk full
     A run whose output area is a small tmpfs (as root; else a file size limit): how it ends,
     what the job says, and how much of its run log is readable.
@@ -70,13 +73,14 @@ def run_soak(tmp: Path, n_runs: int, body: dict, time_scale: float) -> None:
 
 
 def run_load(tmp: Path, n_readers: int, body: dict, time_scale: float, poll_s: float,
-             http_nice: int | None) -> None:
+             http_nice: int | None, reader_nice: int) -> None:
     api = {} if http_nice is None else {"api": {"http_nice": http_nice}}
     server = LiveServer(write_cell_yaml(tmp / "load", time_scale=time_scale, **api)).start()
     try:
         print(f"\n## load: {n_readers} concurrent readers during a run {body or ''}, "
               f"pollers every {poll_s} s, time scale {time_scale}, api.http_nice "
-              f"{'(config default)' if http_nice is None else http_nice}")
+              f"{'(config default)' if http_nice is None else http_nice}, readers' nice "
+              f"+{reader_nice}")
         pid = server.proc.pid
 
         def measured(fn):
@@ -87,7 +91,8 @@ def run_load(tmp: Path, n_readers: int, body: dict, time_scale: float, poll_s: f
             return out, (s1.own - s0.own, s1.children - s0.children, harness)
 
         plain, cpu0 = measured(lambda: run_to_end(server, **body))
-        watched, cpu1 = measured(lambda: watched_run(server, n_readers, poll_s=poll_s, **body))
+        watched, cpu1 = measured(lambda: watched_run(server, n_readers, poll_s=poll_s,
+                                                          reader_nice=reader_nice, **body))
         t0, t1 = job_run_s(plain), job_run_s(watched.job)
         print(f"{'run':>10} {'state':>10} {'run_s':>7} {'readers':>8} {'requests':>9} "
               f"{'errors':>7} {'cpu_service_s':>14} {'cpu_sim_s':>10} {'cpu_readers_s':>14}")
@@ -139,6 +144,8 @@ def main() -> int:
                     help="how often each polling reader asks for the job, list, transform [s]")
     ap.add_argument("--http-nice", type=int, default=None,
                     help="api.http_nice for the load run (default: the config's)")
+    ap.add_argument("--reader-nice", type=int, default=0,
+                    help="run the reader clients this many nice steps lower (as if elsewhere)")
     ap.add_argument("--disk-full", action="store_true", help="a run on a full output area")
     ap.add_argument("--disk-mib", type=float, default=3.0, help="size of that area [MiB]")
     ap.add_argument("--n-poses", type=int, default=None,
@@ -153,7 +160,8 @@ def main() -> int:
         if args.soak:
             run_soak(Path(tmp), args.soak, body, args.time_scale)
         if args.readers:
-            run_load(Path(tmp), args.readers, body, args.time_scale, args.poll_s, args.http_nice)
+            run_load(Path(tmp), args.readers, body, args.time_scale, args.poll_s, args.http_nice,
+                     args.reader_nice)
         if args.disk_full:
             run_disk_full(Path(tmp), args.disk_mib, body, args.time_scale)
     return 0

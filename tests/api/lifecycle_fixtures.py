@@ -269,11 +269,16 @@ class LoadResult:
     ends: list[dict]
 
 
-def watched_run(server: LiveServer, n_readers: int, poll_s: float = 0.2, **body) -> LoadResult:
+def watched_run(server: LiveServer, n_readers: int, poll_s: float = 0.2, reader_nice: int = 0,
+                **body) -> LoadResult:
     """Start a run and let ``n_readers`` clients watch it at once: the even ones follow its
     event stream to ``end``, the odd ones poll its record, the job list and ``/transform``
-    every ``poll_s`` seconds."""
+    every ``poll_s`` seconds. ``reader_nice`` > 0 runs the clients that many nice steps
+    lower (standing in for readers on other machines, whose CPU the cell PC does not
+    share)."""
     import threading
+
+    from service.api.priority import lower_this_thread
 
     job_id = start_run(server, **body)
     errors: list[str] = []
@@ -283,6 +288,7 @@ def watched_run(server: LiveServer, n_readers: int, poll_s: float = 0.2, **body)
     done = threading.Event()
 
     def stream(k: int) -> None:
+        lower_this_thread(reader_nice)
         try:
             events = sse_until(f"{server.url}/calibrations/{job_id}/events")
             counts[k] += 1
@@ -293,6 +299,7 @@ def watched_run(server: LiveServer, n_readers: int, poll_s: float = 0.2, **body)
                 errors.append(f"stream {k}: {type(e).__name__}: {e}")
 
     def poll(k: int) -> None:
+        lower_this_thread(reader_nice)
         with httpx.Client(base_url=server.url, headers=AUTH, timeout=30) as client:
             while not done.is_set():
                 for path in (f"/calibrations/{job_id}", "/calibrations?limit=5", "/transform"):
