@@ -4,6 +4,14 @@ A thin wrapper around ``cv2.calibrateCamera`` (``cv2.fisheye.calibrate`` for
 the fisheye model) that takes :class:`solver.problem.Detection` lists and
 returns the intrinsics together with each view's target pose, so that a
 hand-eye solve can start from them.
+
+The plumb_bob model's sixth-order radial term ``k3`` is fitted only when the
+views call for it: the fit is made with and without it, and ``k3`` is kept
+when it lowers the residual by more than noise would (a likelihood-ratio test
+of the nested models at 1 %, :data:`K3_TEST_CHI2`). A lens that does not need
+it (most below ~70° field of view) otherwise gets a ``k3`` fitted to noise,
+which, unconstrained beyond the outermost corners seen, throws the distortion
+off at the image corners.
 """
 
 from __future__ import annotations
@@ -21,6 +29,7 @@ MODELS: tuple[str, ...] = ("plumb_bob", "rational_polynomial", "fisheye")
 MIN_VIEWS = 3
 _MIN_POINTS_PER_VIEW = 6
 _CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+K3_TEST_CHI2 = 6.63  # chi-square quantile, 1 degree of freedom, 1 % false keeps
 
 
 @dataclass
@@ -33,12 +42,17 @@ class IntrinsicsEstimate:
     rms_px : reprojection RMS over all points of all views [px].
     per_view_rms_px : (V,) reprojection RMS of each view [px].
     T_camera_target : per view, the (4, 4) target pose in the camera [m].
+    fixed : names of the distortion coefficients held at zero (``("k3",)``
+        when the views did not call for it, see the module doc).
+    flags : the ``cv2.calibrateCamera`` flags of the fit.
     """
 
     intrinsics: Intrinsics
     rms_px: float
     per_view_rms_px: np.ndarray
     T_camera_target: list[np.ndarray]
+    fixed: tuple[str, ...] = ()
+    flags: int = 0
 
 
 def estimate_intrinsics(
@@ -71,14 +85,18 @@ def estimate_intrinsics(
     obj = [np.asarray(d.points_target_m, np.float32).reshape(-1, 1, 3) for d in views]
     img = [np.asarray(d.corners_px, np.float32).reshape(-1, 1, 2) for d in views]
     size = (int(width), int(height))
+    flags, fixed = 0, ()
     try:
         if model == "fisheye":
             K, dist, rvecs, tvecs = _fit_fisheye(obj, img, size)
-        else:
-            flags = cv2.CALIB_RATIONAL_MODEL if model == "rational_polynomial" else 0
+        elif model == "rational_polynomial":
+            flags = cv2.CALIB_RATIONAL_MODEL
             _, K, dist, rvecs, tvecs, *_ = cv2.calibrateCameraExtended(
                 obj, img, size, None, None, flags=flags, criteria=_CRITERIA
             )
+        else:
+            K, dist, rvecs, tvecs, flags = _fit_plumb_bob(obj, img, size)
+            fixed = ("k3",) if flags & cv2.CALIB_FIX_K3 else ()
     except cv2.error as exc:
         raise CalibrationError(
             f"intrinsics fit failed: {str(exc).strip().splitlines()[-1]}"
@@ -104,7 +122,28 @@ def estimate_intrinsics(
         rms_px=float(np.sqrt(total_sq / total_n)),
         per_view_rms_px=np.asarray(per_view),
         T_camera_target=poses,
+        fixed=fixed,
+        flags=flags,
     )
+
+
+def _fit_plumb_bob(
+    obj: list[np.ndarray], img: list[np.ndarray], size: tuple[int, int]
+) -> tuple[Array, Array, list[Array], list[Array], int]:
+    """The plumb_bob fit with ``k3`` if the views call for it (module doc)."""
+    fits = {}
+    for flags in (0, cv2.CALIB_FIX_K3):
+        rms, K, dist, rvecs, tvecs, *_ = cv2.calibrateCameraExtended(
+            obj, img, size, None, None, flags=flags, criteria=_CRITERIA
+        )
+        fits[flags] = (rms, K, dist, rvecs, tvecs)
+    n = sum(len(i) for i in img)
+    n_params = 9 + 6 * len(img)
+    rss_free = fits[0][0] ** 2 * n
+    rss_fixed = fits[cv2.CALIB_FIX_K3][0] ** 2 * n
+    sigma2 = rss_free / max(2 * n - n_params, 1)
+    flags = 0 if rss_fixed - rss_free > K3_TEST_CHI2 * sigma2 else cv2.CALIB_FIX_K3
+    return (*fits[flags][1:], flags)
 
 
 def _fit_fisheye(

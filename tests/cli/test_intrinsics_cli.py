@@ -51,7 +51,8 @@ def test_images_are_fitted_without_a_k_in_the_config(images, config_without_k, t
     truth = load_config(CONFIGS / "sim.yaml").camera.intrinsics()
     assert np.asarray(res["K"]) == pytest.approx(truth.K, rel=0.005, abs=1.0)
     assert len(res["per_view_rms_px"]) == 12 and max(res["per_view_rms_px"]) < 0.5
-    assert set(res["sigma"]) >= {"fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"}
+    assert set(res["sigma"]) | set(res["fixed"]) >= {"fx", "fy", "cx", "cy", "k1", "k2", "p1",
+                                                     "p2", "k3"}
     for path in res["files"].values():
         assert Path(path).is_file()
 

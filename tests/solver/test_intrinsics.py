@@ -111,3 +111,25 @@ def test_fisheye_views_give_the_fisheye_camera_matrix():
     assert est.intrinsics.dist.shape == (4,)
     np.testing.assert_allclose(est.intrinsics.K, fisheye.K, rtol=0.003, atol=0.5)
     assert est.rms_px < 0.1
+
+
+def _exact_views(intr: Intrinsics, noise_px: float, seed: int) -> list[Detection]:
+    rng = np.random.default_rng(seed)
+    ids, pts = target_points(BOARD)
+    return [Detection(corners_px=project_points(pts, T, intr) + rng.normal(0, noise_px,
+                                                                         (len(pts), 2)),
+                      points_target_m=pts, ids=ids) for T in views(15, rng)]
+
+
+def test_k3_is_held_at_zero_when_the_views_do_not_call_for_it():
+    lens = Intrinsics(TRUE.K, np.r_[TRUE.dist[:4], 0.0], TRUE.width, TRUE.height)
+    est = estimate_intrinsics(_exact_views(lens, 0.1, 3), lens.width, lens.height)
+    assert est.fixed == ("k3",)
+    assert est.intrinsics.dist[4] == 0.0
+
+
+def test_k3_is_fitted_when_the_lens_has_it_within_the_views():
+    lens = Intrinsics(TRUE.K, np.r_[TRUE.dist[:4], -0.5], TRUE.width, TRUE.height)
+    est = estimate_intrinsics(_exact_views(lens, 0.05, 3), lens.width, lens.height)
+    assert est.fixed == ()
+    assert est.intrinsics.dist[4] < -0.2
