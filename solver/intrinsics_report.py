@@ -39,6 +39,8 @@ class IntrinsicsReport:
     coverage : (rows, cols) number of features seen in each image cell.
     T_camera_target : per view, the (4, 4) target pose in the camera [m].
     n_points : features used in all.
+    fixed : distortion coefficients held at zero (no sigma for them), see
+        :func:`solver.intrinsics.estimate_intrinsics`.
     """
 
     intrinsics: Intrinsics
@@ -48,6 +50,7 @@ class IntrinsicsReport:
     coverage: Array
     T_camera_target: list[Array]
     n_points: int
+    fixed: tuple[str, ...] = ()
 
     def covered_fraction(self) -> float:
         """Share of coverage cells with at least one feature."""
@@ -102,17 +105,17 @@ def calibrate_intrinsics(
     if model != "fisheye":
         obj = [np.asarray(d.points_target_m, np.float32).reshape(-1, 1, 3) for d in views]
         img = [np.asarray(d.corners_px, np.float32).reshape(-1, 1, 2) for d in views]
-        flags = cv2.CALIB_RATIONAL_MODEL if model == "rational_polynomial" else 0
         try:
             _, _, _, _, _, std_intr, *_ = cv2.calibrateCameraExtended(
-                obj, img, (int(width), int(height)), None, None, flags=flags,
+                obj, img, (int(width), int(height)), None, None, flags=estimate.flags,
                 criteria=_CRITERIA,
             )
         except cv2.error as exc:
             raise CalibrationError(f"intrinsics fit failed: {exc}") from exc
         n_params = 4 + len(estimate.intrinsics.dist)
         std = np.ravel(std_intr)[:n_params]
-        sigma = {name: float(s) for name, s in zip(SIGMA_NAMES, std, strict=False)}
+        sigma = {name: float(s) for name, s in zip(SIGMA_NAMES, std, strict=False)
+                 if name not in estimate.fixed}
     return IntrinsicsReport(
         intrinsics=estimate.intrinsics,
         rms_px=estimate.rms_px,
@@ -121,6 +124,7 @@ def calibrate_intrinsics(
         coverage=coverage_grid([d.corners_px for d in views], width, height, coverage_shape),
         T_camera_target=estimate.T_camera_target,
         n_points=int(sum(len(d) for d in views)),
+        fixed=estimate.fixed,
     )
 
 
@@ -158,3 +162,90 @@ def distortion_difference_px(
     norm = norm.reshape(-1, 2)
     diff = distortion_field_px(estimate, norm) - distortion_field_px(truth, norm)
     return float(np.max(np.linalg.norm(diff, axis=1)))
+
+
+@dataclass
+class DistortionDifference:
+    """How far one camera model's distortion is from another's, over the image.
+
+    Attributes
+    ----------
+    max_px, rms_px : largest and RMS difference [px] over the grid of pixels.
+    K_aligned : (3, 3) the pinhole (of the reference distortion) that best
+        explains the compared model [px].
+    rotation_rad : (3,) rotation vector of the camera frame that does [rad].
+    """
+
+    max_px: float
+    rms_px: float
+    K_aligned: Array
+    rotation_rad: Array
+
+
+def _pixel_grid(width: int, height: int, step_px: float) -> Array:
+    us = np.linspace(0, width - 1, max(2, int(width / step_px) + 1))
+    vs = np.linspace(0, height - 1, max(2, int(height / step_px) + 1))
+    return np.stack(np.meshgrid(us, vs), axis=-1).reshape(-1, 2)
+
+
+def _rays(intrinsics: Intrinsics, pix: Array) -> Array:
+    """Normalised rays (N, 2) whose projection through ``intrinsics`` is ``pix``."""
+    K = np.asarray(intrinsics.K, float)
+    src = pix.reshape(-1, 1, 2).astype(np.float64)
+    if intrinsics.model == "fisheye":
+        return cv2.fisheye.undistortPoints(src, K, np.ravel(intrinsics.dist)[:4]).reshape(-1, 2)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    return cv2.undistortPoints(src, K, np.ravel(intrinsics.dist), None, None, None,
+                               crit).reshape(-1, 2)
+
+
+def _project_rays(intrinsics: Intrinsics, rays: Array, K: Array,
+                  rvec: Array | None = None) -> Array:
+    """Pixels (N, 2) of the normalised rays (N, 2) through ``intrinsics``'s
+    distortion behind ``K``, the camera turned by the rotation vector ``rvec`` [rad]."""
+    rvec = np.zeros(3) if rvec is None else rvec
+    x = np.column_stack([rays, np.ones(len(rays))]).reshape(-1, 1, 3)
+    if intrinsics.model == "fisheye":
+        p, _ = cv2.fisheye.projectPoints(x, rvec, np.zeros(3), K, np.ravel(intrinsics.dist)[:4])
+    else:
+        p, _ = cv2.projectPoints(x, rvec, np.zeros(3), K, np.ravel(intrinsics.dist))
+    return p.reshape(-1, 2)
+
+
+def distortion_effect_difference(
+    estimate: Intrinsics, truth: Intrinsics, step_px: float = 16.0
+) -> DistortionDifference:
+    """Difference [px] between the projections of two camera models that no
+    pinhole and no rotation of the camera frame explains, over the whole image.
+
+    The rays of ``truth``'s pixels (a grid every ``step_px``, borders and
+    corners included) are projected through ``estimate``, and through
+    ``truth``'s distortion behind the pinhole ``K'`` and camera rotation ``R``
+    that fit those projections best (least squares); the residual is what the
+    estimate's distortion does differently from the truth's, i.e. how far an
+    image undistorted with ``estimate`` is from a perfect pinhole image.
+    The pinhole is judged on its own (``K``); a rotation of the camera frame
+    is absorbed by every pose seen through the camera (the views of the fit,
+    the hand-eye ``X``): planar views determine a shift of the principal point
+    together with tangential distortion and a rotation only as a combination,
+    which this measure, unlike :func:`distortion_difference_px`, does not split.
+    """
+    from scipy.optimize import least_squares
+
+    pix = _pixel_grid(int(truth.width), int(truth.height), step_px)
+    rays = _rays(truth, pix)
+    target = _project_rays(estimate, rays, np.asarray(estimate.K, float))
+    Ke = np.asarray(estimate.K, float)
+
+    def model(p: Array) -> tuple[Array, Array]:
+        K = np.array([[Ke[0, 0], Ke[0, 1], p[0]], [0.0, Ke[1, 1], p[1]], [0.0, 0.0, 1.0]])
+        return K, _project_rays(truth, rays, K, p[2:5])
+
+    def residual(p: Array) -> Array:
+        return (model(p)[1] - target).ravel()
+
+    p0 = np.array([Ke[0, 2], Ke[1, 2], 0.0, 0.0, 0.0])
+    sol = least_squares(residual, p0, method="lm", x_scale=np.r_[1.0, 1.0, 1e-3, 1e-3, 1e-3])
+    K, proj = model(sol.x)
+    d = np.linalg.norm(proj - target, axis=1)
+    return DistortionDifference(float(d.max()), float(np.sqrt(np.mean(d**2))), K, sol.x[2:5])

@@ -11,6 +11,7 @@ from solver.intrinsics_report import (
     coverage_grid,
     coverage_text,
     distortion_difference_px,
+    distortion_effect_difference,
 )
 from solver.problem import CalibrationError, Detection, Intrinsics
 from solver.projection import project_points
@@ -42,6 +43,37 @@ def test_distortion_difference_is_largest_at_the_corners() -> None:
     corner = cv2.undistortPoints(np.array([[[0.0, 1023.0]]]), intr.K, intr.dist).ravel()
     expected = 0.001 * np.linalg.norm(corner) ** 3 * 1150
     assert distortion_difference_px(other, intr) == pytest.approx(expected, rel=0.1)
+
+
+def test_identical_models_have_no_distortion_effect_difference() -> None:
+    intr = default_intrinsics()
+    assert distortion_effect_difference(intr, intr).max_px == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_pinhole_change_alone_is_no_distortion_effect_difference() -> None:
+    intr = default_intrinsics()
+    K = intr.K * [[1.003], [0.998], [1.0]] + [[0, 0, 0.8], [0, 0, -0.5], [0, 0, 0]]
+    other = Intrinsics(K=K, dist=intr.dist, width=intr.width, height=intr.height)
+    assert distortion_effect_difference(other, intr).max_px < 1e-6
+
+
+def test_a_radial_distortion_change_counts_in_full() -> None:
+    intr = default_intrinsics()
+    other = Intrinsics(K=intr.K, dist=intr.dist + [0.001, 0, 0, 0, 0], width=intr.width,
+                       height=intr.height)
+    assert distortion_effect_difference(other, intr).max_px == pytest.approx(
+        distortion_difference_px(other, intr), rel=0.05)
+
+
+def test_tangential_distortion_a_camera_rotation_explains_does_not_count() -> None:
+    """A tilt of the camera frame moves the rays almost as the tangential
+    terms do; what is left is the difference planar views can tell."""
+    intr = default_intrinsics()
+    other = Intrinsics(K=intr.K, dist=intr.dist + [0, 0, 1e-4, 0, 0], width=intr.width,
+                       height=intr.height)
+    effect = distortion_effect_difference(other, intr)
+    assert 0 < effect.max_px < 0.5 * distortion_difference_px(other, intr)
+    assert abs(effect.rotation_rad[0]) > 0
 
 
 def _views(n: int, noise_px: float, seed: int = 0) -> tuple[Intrinsics, list[Detection]]:
