@@ -155,11 +155,14 @@ class _IntrinsicsRun(_Run):
                 continue
             feasible.append(v)
             qs.append(q)
-        chosen = select_views(feasible, self.intrinsics, n_views)
+        selection = select_views(feasible, self.intrinsics, n_views)
+        chosen = selection.views
         index = {id(v): k for k, v in enumerate(feasible)}
         q_chosen = [qs[index[id(v)]] for v in chosen]
         self.emit("log", f"intrinsics plan: {len(chosen)} views chosen from {len(feasible)} "
-                  f"reachable of {len(candidates)} candidates")
+                  f"reachable of {len(candidates)} candidates; predicted distortion error "
+                  f"up to {selection.predicted_max_px:.3f} px (1 sigma, at "
+                  f"{selection.corner_sigma_px:g} px corner noise)")
         if not chosen:
             return []
         nodes = np.vstack([self.q_home, *q_chosen])
@@ -304,7 +307,8 @@ def intrinsics_summary(outcome: IntrinsicsOutcome) -> str:
     values.update(zip(names, np.ravel(r.intrinsics.dist), strict=False))
     for name, v in values.items():
         sig = s.get(name)
-        lines.append(f"  {name:<6} {v:>14.6g}  {'' if sig is None else f'{sig:.3g}'}")
+        note = "held at 0 (not called for by the views)" if name in r.fixed else ""
+        lines.append(f"  {name:<6} {v:>14.6g}  {note if sig is None else f'{sig:.3g}'}")
     return "\n".join(lines)
 
 
@@ -320,6 +324,7 @@ def outcome_json(outcome: IntrinsicsOutcome, files: dict[str, str] | None = None
             "width": r.intrinsics.width, "height": r.intrinsics.height,
             "distortion_model": r.intrinsics.model, "rms_px": r.rms_px,
             "per_view_rms_px": np.asarray(r.per_view_rms_px).tolist(), "sigma": r.sigma,
+            "fixed": list(r.fixed),
             "coverage": np.asarray(r.coverage).tolist(),
             "covered_fraction": r.covered_fraction(),
         })

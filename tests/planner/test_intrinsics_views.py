@@ -1,6 +1,9 @@
-"""Views planned for the intrinsics: the whole image, several tilts."""
+"""Views planned for the intrinsics: the whole image, several tilts, chosen
+for what they tell about the distortion."""
 
 from __future__ import annotations
+
+import numpy as np
 
 from planner.intrinsics_views import intrinsics_view_candidates, select_views
 from planner.visibility import predict_view
@@ -17,11 +20,49 @@ def test_candidates_keep_the_whole_target_inside_the_margin() -> None:
         assert pv.in_view and pv.margin_px >= 25.0 - 1e-6
 
 
-def test_selected_views_reach_every_corner_of_the_image_with_every_tilt() -> None:
+def test_selected_views_reach_every_corner_of_the_image() -> None:
     intr, spec = default_intrinsics(), default_target()
     views = intrinsics_view_candidates(intr, spec, (0.5, 0.7, 0.9))
-    chosen = select_views(views, intr, 20)
+    chosen = select_views(views, intr, 20).views
     assert len(chosen) == 20
     grid = coverage_grid([v.corners_px for v in chosen], intr.width, intr.height, (6, 8))
     assert grid[0, 0] and grid[0, -1] and grid[-1, 0] and grid[-1, -1]
-    assert {v.tilt for v in chosen} == {"flat", "+x", "-x", "+y", "-y"}
+
+
+def test_selected_views_are_tilted_both_ways_about_both_image_axes() -> None:
+    intr, spec = default_intrinsics(), default_target()
+    views = intrinsics_view_candidates(intr, spec, (0.5, 0.7, 0.9))
+    chosen = select_views(views, intr, 20).views
+    assert {"+x", "-x", "+y", "-y"} <= {v.tilt for v in chosen}
+
+
+def test_no_view_is_chosen_twice() -> None:
+    intr, spec = default_intrinsics(), default_target()
+    views = intrinsics_view_candidates(intr, spec, (0.5, 0.9))
+    chosen = select_views(views, intr, len(views) + 5).views
+    assert len(chosen) == len(views)
+    assert len({id(v) for v in chosen}) == len(views)
+
+
+def test_predicted_distortion_error_shrinks_with_every_added_view() -> None:
+    intr, spec = default_intrinsics(), default_target()
+    views = intrinsics_view_candidates(intr, spec, (0.5, 0.7, 0.9))
+    predicted = [select_views(views, intr, n).predicted_max_px for n in (8, 12, 20)]
+    assert predicted[0] > predicted[1] > predicted[2]
+
+
+def test_predicted_error_scales_with_the_corner_noise() -> None:
+    intr, spec = default_intrinsics(), default_target()
+    views = intrinsics_view_candidates(intr, spec, (0.5, 0.9))
+    a = select_views(views, intr, 12, corner_sigma_px=0.05)
+    b = select_views(views, intr, 12, corner_sigma_px=0.1)
+    assert [id(v) for v in a.views] == [id(v) for v in b.views]
+    assert np.allclose(b.predicted_px, 2 * a.predicted_px)
+
+
+def test_the_worst_predicted_error_is_on_the_image_border() -> None:
+    intr, spec = default_intrinsics(), default_target()
+    views = intrinsics_view_candidates(intr, spec, (0.5, 0.7, 0.9))
+    sd = select_views(views, intr, 20).predicted_px
+    i, j = np.unravel_index(np.argmax(sd), sd.shape)
+    assert i in (0, sd.shape[0] - 1) or j in (0, sd.shape[1] - 1)
