@@ -19,7 +19,7 @@ import yaml
 from service.config import CameraConfig, parse_config
 from service.log.logreader import read_run
 from service.run.intrinsics_run import run_intrinsics, write_intrinsics_files
-from solver.intrinsics_report import distortion_difference_px
+from solver.intrinsics_report import distortion_difference_px, distortion_effect_difference
 from solver.transforms import transform_error
 from tests.service.sim_fixtures import free_loopback_host
 
@@ -95,19 +95,25 @@ def test_focal_lengths_and_principal_point_within_half_a_percent(sim_run) -> Non
 
 
 @pytest.mark.xfail(
-    reason="known miss (issue 19 stays open): with the realistic simulated images (0.06 px "
-    "corner noise) the fitted distortion differs from the truth by 0.16 px over the image "
-    "(0.055 px with the old 0.005 px images); the views need planning for the distortion "
-    "terms near the borders", strict=False,
+    reason="known miss (issue 19 stays open): at 20 views and 0.06 px corner noise the plan "
+    "predicts a 1-sigma of 0.16 px for the distortion's effect at the worst pixel; measured "
+    "0.217 / 0.052 / 0.064 px for sim seeds 7 / 8 / 9 (benchmarks/intrinsics_accuracy.py)",
+    strict=False,
 )
 def test_distortion_within_a_tenth_of_a_pixel_over_the_whole_image(sim_run) -> None:
+    """What the fitted distortion does differently from the lens, at every
+    pixel of the image (corners included), up to a principal point shift and
+    camera rotation (see :func:`distortion_effect_difference`)."""
     _, truth, outcome, _ = sim_run
     K, Kt = outcome.report.intrinsics.K, truth.K
-    diff = distortion_difference_px(outcome.report.intrinsics, truth)
-    print(f"intrinsics: fx {K[0, 0] / Kt[0, 0] - 1:+.2e}, fy {K[1, 1] / Kt[1, 1] - 1:+.2e}, "
-          f"cx {K[0, 2] - Kt[0, 2]:+.3f} px, cy {K[1, 2] - Kt[1, 2]:+.3f} px, distortion "
-          f"{diff:.3f} px, rms {outcome.report.rms_px:.3f} px")
-    assert diff < 0.1
+    diff = distortion_effect_difference(outcome.report.intrinsics, truth)
+    print(f"intrinsics: {len(outcome.report.per_view_rms_px)} views, fx "
+          f"{K[0, 0] / Kt[0, 0] - 1:+.2e}, fy {K[1, 1] / Kt[1, 1] - 1:+.2e}, cx "
+          f"{K[0, 2] - Kt[0, 2]:+.3f} px, cy {K[1, 2] - Kt[1, 2]:+.3f} px, distortion's effect "
+          f"max {diff.max_px:.3f} px rms {diff.rms_px:.3f} px (displacement fields at the same "
+          f"rays: {distortion_difference_px(outcome.report.intrinsics, truth):.3f} px), fixed "
+          f"{outcome.report.fixed}, rms {outcome.report.rms_px:.3f} px")
+    assert diff.max_px < 0.1
 
 
 def test_features_reach_the_corners_and_borders_of_the_image(sim_run) -> None:
@@ -118,10 +124,11 @@ def test_features_reach_the_corners_and_borders_of_the_image(sim_run) -> None:
     assert (cov[:, 0] > 0).all() and (cov[:, -1] > 0).all()
 
 
-def test_every_parameter_has_a_finite_positive_sigma(sim_run) -> None:
+def test_every_fitted_parameter_has_a_finite_positive_sigma(sim_run) -> None:
     _, _, outcome, _ = sim_run
-    sigma = outcome.report.sigma
-    assert set(sigma) == {"fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"}
+    sigma, fixed = outcome.report.sigma, set(outcome.report.fixed)
+    assert set(sigma) | fixed == {"fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"}
+    assert not set(sigma) & fixed
     assert all(np.isfinite(v) and v > 0 for v in sigma.values())
 
 
