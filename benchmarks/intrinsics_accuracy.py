@@ -2,7 +2,7 @@
 
 Usage::
 
-    PYTHONPATH=. .venv/bin/python -m benchmarks.intrinsics_accuracy [--seeds 7 8 9] [--views 20]
+    PYTHONPATH=. .venv/bin/python -m benchmarks.intrinsics_accuracy [--seeds 7 8 9] [--views 40]
 
 For each seed (``sim.seed``: the rendered images' noise and the arm's
 reported error), the arm-driven intrinsics run of ``configs/sim.yaml`` is made
@@ -78,7 +78,7 @@ def one_run(seed: int, n_views: int, out: Path) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[7, 8, 9])
-    ap.add_argument("--views", type=int, default=20, help="views to plan")
+    ap.add_argument("--views", type=int, default=40, help="views to plan")
     args = ap.parse_args()
     print(f"{'seed':>4} {'views':>5} {'pred px':>7} {'fx rel':>9} {'fy rel':>9} {'cx px':>7} "
           f"{'cy px':>7} {'dist max':>8} {'dist rms':>8} {'field':>6} {'fixed':>5} {'time s':>6}")

@@ -24,7 +24,10 @@ coefficients, less what a principal point shift and a camera rotation explain
 1-sigma is ``sqrt(diag(E C_dd Eᵀ))`` with ``C_dd`` the distortion block of
 ``σ² (P0 + Σ S_k)⁻¹`` (``P0`` a weak prior). Each step adds the unused view that
 gives the smallest largest 1-sigma over a grid on the image, its corners and
-borders included.
+borders included. Coverage comes first: while a view would put features in
+cells of a ``COVERAGE_GRID`` over the image that no chosen view reaches, the
+one adding the most such cells is taken (ties: the information rule), so the
+corners and borders are seen before views are added for accuracy alone.
 Pure: poses in, poses out; reachability and safety are the caller's checks.
 """
 
@@ -43,6 +46,7 @@ from solver.transforms import Array, make_transform, matrix_to_rotvec, rotvec_to
 ANCHORS = (0.0, 0.5, 1.0)
 CORNER_SIGMA_PX = 0.06
 EVALUATION_GRID = (13, 16)
+COVERAGE_GRID = (9, 12)
 _PRIOR_SIGMA = {"f": 0.2, "c": 0.1, "dist": 1.0}
 
 
@@ -200,14 +204,24 @@ def _predicted_sd(info: Array, E: Array, n_dist: int) -> Array:
     return np.sqrt(np.maximum(var[..., 0::2] + var[..., 1::2], 0.0))
 
 
+def _cells(corners: Array, intr: Intrinsics, shape: tuple[int, int]) -> set[tuple[int, int]]:
+    """The cells of a (rows, cols) grid over the image that hold a feature."""
+    rows, cols = shape
+    i = np.clip((corners[:, 1] / intr.height * rows).astype(int), 0, rows - 1)
+    j = np.clip((corners[:, 0] / intr.width * cols).astype(int), 0, cols - 1)
+    return set(zip(i.tolist(), j.tolist(), strict=True))
+
+
 def select_views(
     views: list[IntrinsicsView], intrinsics: Intrinsics, n: int,
     corner_sigma_px: float = CORNER_SIGMA_PX, grid: tuple[int, int] = EVALUATION_GRID,
 ) -> ViewSelection:
     """Up to ``n`` of ``views``, each at most once, greedily: every step the
-    one after which the largest predicted 1-sigma of the distortion's effect
-    over the image is smallest (see the module doc); ``intrinsics`` (with its
-    distortion model) is the camera the prediction linearises at."""
+    one that puts features in the most cells of ``COVERAGE_GRID`` not reached
+    yet, and among those (all, once coverage is full) the one after which the
+    largest predicted 1-sigma of the distortion's effect over the image is
+    smallest (see the module doc); ``intrinsics`` (with its distortion model)
+    is the camera the prediction linearises at."""
     K, dist = _intrinsics_vector(intrinsics)
     nd = len(dist)
     E = distortion_effect_operator(intrinsics, grid)
@@ -215,9 +229,14 @@ def select_views(
     info = _prior(K, nd)
     left = list(range(len(views)))
     chosen: list[int] = []
+    cells = [_cells(v.corners_px, intrinsics, COVERAGE_GRID) for v in views]
+    covered: set[tuple[int, int]] = set()
     while left and len(chosen) < n:
         worst = _predicted_sd(info + S[left], E, nd).max(axis=1)
-        best = left[int(np.argmin(worst))]
+        new = np.array([len(cells[k] - covered) for k in left])
+        # coverage first; among equal coverage gains, the smallest worst 1-sigma
+        best = left[int(np.lexsort((worst, -new))[0])]
+        covered |= cells[best]
         chosen.append(best)
         info = info + S[best]
         left.remove(best)

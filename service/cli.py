@@ -709,7 +709,7 @@ def _add_intrinsics_parser(sub) -> None:
                                                    "of driving the arm")
     s.add_argument("--out", default="intrinsics", help="folder for the camera files and the "
                                                        "MCAP log (default: intrinsics)")
-    s.add_argument("--n-views", type=int, default=20, help="views to plan (default 20)")
+    s.add_argument("--n-views", type=int, default=40, help="views to plan (default 40)")
     s.add_argument("--hfov-deg", type=float, default=60.0,
                    help="horizontal field of view to plan with when the config has no camera.K")
     s.add_argument("--json", action="store_true", help="print the result as JSON")

@@ -47,7 +47,7 @@ from solver.problem import CalibrationError, Detection
 from solver.transforms import Array, invert_transform
 
 DEFAULT_HFOV_DEG = 60.0
-DEFAULT_N_VIEWS = 20
+DEFAULT_N_VIEWS = 40
 IMAGE_PATTERNS = ("*.png", "*.jpg", "*.jpeg", "*.bmp", "*.tif", "*.tiff")
 
 

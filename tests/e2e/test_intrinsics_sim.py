@@ -37,7 +37,7 @@ def sim_run(tmp_path_factory):
     doc["output"]["dir"] = str(tmp / "runs")
     cfg = parse_config(doc, source="sim.yaml")
     truth = cfg.camera.intrinsics()
-    outcome = run_intrinsics(cfg, yaml.safe_dump(doc), out_dir=tmp / "runs", n_views=20)
+    outcome = run_intrinsics(cfg, yaml.safe_dump(doc), out_dir=tmp / "runs")
     files = write_intrinsics_files(outcome, tmp / "out", cfg) if outcome.report else {}
     return cfg, truth, outcome, files
 
@@ -94,12 +94,6 @@ def test_focal_lengths_and_principal_point_within_half_a_percent(sim_run) -> Non
     assert abs(K[1, 2] - Kt[1, 2]) < 0.005 * Kt[1, 1]
 
 
-@pytest.mark.xfail(
-    reason="known miss (issue 19 stays open): at 20 views and 0.06 px corner noise the plan "
-    "predicts a 1-sigma of 0.16 px for the distortion's effect at the worst pixel; measured "
-    "0.217 / 0.052 / 0.064 px for sim seeds 7 / 8 / 9 (benchmarks/intrinsics_accuracy.py)",
-    strict=False,
-)
 def test_distortion_within_a_tenth_of_a_pixel_over_the_whole_image(sim_run) -> None:
     """What the fitted distortion does differently from the lens, at every
     pixel of the image (corners included), up to a principal point shift and
