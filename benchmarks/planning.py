@@ -47,6 +47,7 @@ Run by hand::
 
     .venv/bin/python benchmarks/planning.py [--trials 4] [--synthetic-trials 30] [--no-solve]
         [--jobs 2] [--robot-prior estimated] [--robot-error as-built] [--pixel-noise-px 0.005]
+        [--intrinsics fixed]
 
 The synthetic-corner table checks the planner's information model (same noise
 as modelled) with many trials; the rendered table is the real pipeline
@@ -72,7 +73,6 @@ sys.path.insert(0, str(ROOT))
 from planner.candidates import (  # noqa: E402
     CandidateSet,
     camera_target_from_flange,
-    candidate_pool,
     generate_candidates,
 )
 from planner.kinematics import fk  # noqa: E402
@@ -82,11 +82,12 @@ from planner.plan import (  # noqa: E402
     plan_poses,
     predicted_sigma,
     request_information,
+    request_prior,
+    selection_pool,
 )
 from planner.selection import (  # noqa: E402
     d_optimal,
     information_factors,
-    prior_information,
 )
 from service.config import load_config  # noqa: E402
 from service.run.cell import plan_request, solve_options  # noqa: E402
@@ -209,7 +210,8 @@ def visible_pool(request: PlanRequest, seed: int) -> CandidateSet:
     request's margin and distance band), at any tilt from 0 up to the
     request's largest: the stations a user might jog to."""
     r = dataclasses.replace(request, tilt_band_deg=(0.0, request.tilt_band_deg[1]),
-                            seed=10_000 + seed, n_candidates=2 * request.n_candidates)
+                            seed=10_000 + seed, n_candidates=2 * request.n_candidates,
+                            min_target_px=0.0)
     return generate_candidates(r)
 
 
@@ -221,7 +223,7 @@ def trial_sets(cell: Cell, trial: int) -> list[StationSet]:
     """Station sets of one trial: planned N, random visible N and 2N, and 2N
     drawn from the planner's own feasible pool, for every N in :data:`SIZES`."""
     rng = np.random.default_rng(2000 + trial)
-    pool = candidate_pool(dataclasses.replace(cell.request, seed=trial))
+    pool = selection_pool(dataclasses.replace(cell.request, seed=trial))[0]
     visible = visible_pool(cell.request, trial)
     sets: list[StationSet] = []
     for n in SIZES:
@@ -324,10 +326,9 @@ def timing(cell: Cell, repeats: int = 5) -> tuple[float, float, int, float, int,
     request = dataclasses.replace(cell.request, n_poses=15, n_candidates=2000, min_feasible=0)
     whole, _ = _plan_time(request, repeats)
     default_time, default = _plan_time(dataclasses.replace(cell.request, n_poses=15), repeats)
-    cands = generate_candidates(request)
+    cands = selection_pool(request)[0]
     L = information_factors(request_information(request, cands.jacobians))
-    prior = prior_information(np.radians(request.X_guess_rot_err_deg), request.X_guess_trans_err_m,
-                              np.radians(request.Y_guess_rot_err_deg), request.Y_guess_trans_err_m)
+    prior = request_prior(request)
     select = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -399,8 +400,14 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--robot-error", choices=ROBOT_ERRORS, default="random",
                     help="how the reported flange pose departs from the true one: 'random' "
                          "as the planner models it, or the simulated cell's 'as-built' arm")
+    ap.add_argument("--intrinsics", choices=("config", "fixed"), default="config",
+                    help="plan the intrinsics as the config's solve: block says "
+                         "(refine_intrinsics auto: as refined) or as fixed (known)")
     args = ap.parse_args(argv)
     cells = [load_cell(p) for p in CONFIGS]
+    if args.intrinsics == "fixed":
+        cells = [dataclasses.replace(c, request=dataclasses.replace(
+            c.request, intrinsics_sigma=None)) for c in cells]
     if args.pixel_noise_px is not None:
         cells = [dataclasses.replace(c, request=dataclasses.replace(
             c.request, pixel_noise_px=args.pixel_noise_px)) for c in cells]

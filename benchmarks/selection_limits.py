@@ -149,7 +149,9 @@ def main(argv: list[str]) -> int:
     for path in CONFIGS:
         cell = load_cell(path)
         for px in args.pixel_noise_px:
-            request = dataclasses.replace(cell.request, pixel_noise_px=px)
+            # the information of X and Y alone (12 x 12): intrinsics known, any target size
+            request = dataclasses.replace(cell.request, pixel_noise_px=px, intrinsics_sigma=None,
+                                          min_target_px=0.0)
             for n in SIZES:
                 for name, ratio in limits(request, n, args.trials).items():
                     cols = "".join(f"{'':>8}" if np.isnan(r) else f"{r:>8.2f}" for r in ratio)

@@ -12,7 +12,11 @@ and ``C = inv(X) @ M @ Y``,
 
 A candidate is kept when the whole target (features and outline) is in the
 image with the requested margin — also under the worst guess error, to first
-order (:func:`planner.visibility.robust_margin_px`) — the flange and tool
+order (:func:`planner.visibility.robust_margin_px`) — and at least
+``min_target_px`` in size as predicted with the guesses (the square root of
+the projected outline's area, :func:`planner.visibility.projected_size_px`;
+not made robust: a guess error changes it by its relative depth error, a
+few per cent), the flange and tool
 points are inside the envelope, the flange pose has an IK solution on the home
 configuration's branch whose 2π copy nearest home lies in the joint windows
 and the wrist-3 window, and that configuration passes
@@ -38,6 +42,7 @@ from planner.selection import StationJacobians, adjoint_batch, invert_batch, sta
 from planner.visibility import (
     image_margin_px,
     pose_geometry,
+    projected_size_px,
     robust_margin_px,
     robust_slack_px,
     target_twist_jacobians,
@@ -74,6 +79,7 @@ def sample_camera_target_poses(
     margin_px: float = 0.0,
     X_error: tuple[float, float] = (0.0, 0.0),
     Y_error: tuple[float, float] = (0.0, 0.0),
+    min_size_px: float = 0.0,
 ) -> Array:
     """Random target poses ``T_camera_target`` ``(n, 4, 4)`` seen by the camera.
 
@@ -86,6 +92,13 @@ def sample_camera_target_poses(
     camera origin onto the ray through it. Poses that do not fit anywhere stay
     on the axis (they fail the visibility checks later).
 
+    With ``min_size_px`` the distance is drawn up to where a target of the
+    outline's area ``A`` at that tilt still has that size on the axis,
+    ``sqrt(fx fy) sqrt(A cos tilt) / min_size_px`` (pinhole, small target),
+    if nearer than the band's far end: the draws are those of the band
+    otherwise (the same random stream), and the candidates' exact size
+    check stays the judge.
+
     Parameters
     ----------
     rng : random generator.
@@ -95,15 +108,18 @@ def sample_camera_target_poses(
     tilt_band_deg : [deg], within [0, 90).
     margin_px : room to keep to the image border [px].
     X_error, Y_error : ``(rotation_rad, translation_m)`` guess error bounds.
+    min_size_px : the size the target should have [px] (0: any).
     """
     Kmat = intrinsics.K
+    size_at_1m = _size_at_1m_px(intrinsics, target)
     every = _hull_points(target)
     d_lo = np.full(n, float(distance_band_m[0]))
     C = np.zeros((n, 4, 4))
     slack = np.zeros((n, 2, 2))
     todo = np.arange(n)
     for _ in range(_PLACEMENT_ROUNDS):
-        C0 = _on_axis_poses(rng, target, d_lo[todo], distance_band_m[1], tilt_band_deg)
+        C0 = _on_axis_poses(rng, target, d_lo[todo], distance_band_m[1], tilt_band_deg,
+                            size_at_1m, min_size_px)
         uv, J_X, J_Y = _relative_jacobians(C0, every, intrinsics)
         lo, hi = robust_slack_px(uv, J_X, J_Y, intrinsics, X_error, Y_error)
         C[todo], slack[todo, 0], slack[todo, 1] = C0, lo - margin_px, hi - margin_px
@@ -134,17 +150,34 @@ def _hull_points(target: TargetSpec) -> Array:
     return np.vstack([target_outline(target), extreme])
 
 
+def _size_at_1m_px(intrinsics: Intrinsics, target: TargetSpec) -> float:
+    """Size [px] of the target fronto-parallel on the axis 1 m away (pinhole)."""
+    c = target_outline(target)
+    area = float(np.linalg.norm(c[1] - c[0]) * np.linalg.norm(c[3] - c[0]))
+    K = intrinsics.K
+    return float(np.sqrt(K[0, 0] * K[1, 1] * area))
+
+
 def _on_axis_poses(
     rng: np.random.Generator,
     target: TargetSpec,
     d_lo: Array,
     d_hi: float,
     tilt_band_deg: tuple[float, float],
+    size_at_1m_px: float = 0.0,
+    min_size_px: float = 0.0,
 ) -> Array:
-    """Random target poses with the centre on the optical axis at ``U(d_lo, d_hi)``."""
+    """Random target poses with the centre on the optical axis at ``U(d_lo, d_far)``,
+    ``d_far`` the band's far end or, if nearer, the distance beyond which the
+    target at its tilt is smaller than ``min_size_px`` (never below ``d_lo``)."""
     n = len(d_lo)
-    d = d_lo + rng.random(n) * (d_hi - d_lo)
+    u = rng.random(n)
     tilt = np.radians(rng.uniform(tilt_band_deg[0], tilt_band_deg[1], n))
+    span = float(d_hi) - d_lo
+    if min_size_px > 0:
+        d_far = np.minimum(d_hi, size_at_1m_px * np.sqrt(np.cos(tilt)) / min_size_px)
+        span = np.maximum(d_far - d_lo, 0.0)
+    d = d_lo + u * span
     phi = rng.uniform(0.0, 2.0 * np.pi, n)
     roll = rng.uniform(-np.pi, np.pi, n)
     ex = np.array([1.0, 0.0, 0.0])
@@ -381,6 +414,8 @@ class CandidateSet:
     joints : (K, 6) configuration on the home branch nearest home [rad].
     jacobians : image points and Jacobians of the feature corners (K, N, ...).
     margin_px, robust_margin_px : (K,) nominal and worst-case image margin [px].
+    size_px : (K,) size of the target in the image [px]
+        (:func:`planner.visibility.projected_size_px`).
     distance_m, tilt_deg : (K,) view geometry.
     considered : candidates sampled.
     branch : IK branch of every configuration.
@@ -393,6 +428,7 @@ class CandidateSet:
     jacobians: StationJacobians
     margin_px: Array
     robust_margin_px: Array
+    size_px: Array
     distance_m: Array
     tilt_deg: Array
     considered: int
@@ -410,6 +446,7 @@ def _subset(jac: StationJacobians, keep: np.ndarray, n_points: int) -> StationJa
         jac.d_uv_d_X[keep, :n_points],
         jac.d_uv_d_Y[keep, :n_points],
         jac.d_uv_d_robot[keep, :n_points],
+        jac.d_uv_d_intrinsics[keep, :n_points],
     )
 
 
@@ -427,7 +464,7 @@ def generate_candidates(request: PlanRequest, batch: int = 0) -> CandidateSet:
     y_err = (np.radians(r.Y_guess_rot_err_deg), r.Y_guess_trans_err_m)
     C = sample_camera_target_poses(
         rng, r.n_candidates, r.intrinsics, r.target, r.distance_band_m, r.tilt_band_deg,
-        margin_px=r.margin_px, X_error=x_err, Y_error=y_err,
+        margin_px=r.margin_px, X_error=x_err, Y_error=y_err, min_size_px=r.min_target_px,
     )
     T_bf = flange_from_camera_target(r.setup, X, Y, C)
     M = T_bf if r.setup == "eye_to_hand" else invert_batch(T_bf)
@@ -451,6 +488,14 @@ def generate_candidates(request: PlanRequest, batch: int = 0) -> CandidateSet:
                 f"target not fully in view with {r.margin_px:g} px margin "
                 f"(margin {margin[k]:.0f} px)"
             )
+    size = projected_size_px(jac.uv_px[:, n_feat:])
+    big = seen & (size >= r.min_target_px)
+    funnel.stages.append((f"at least {r.min_target_px:g} px in size", int(big.sum())))
+    for k in np.flatnonzero(seen & ~big):
+        funnel.reject(
+            f"target smaller than {r.min_target_px:g} px in the image (size {size[k]:.0f} px)"
+        )
+    seen = big
     robust = robust_margin_px(jac.uv_px, jac.d_uv_d_X, jac.d_uv_d_Y, r.intrinsics, x_err, y_err)
     keep = seen & (robust >= r.margin_px)
     funnel.stages.append(
@@ -529,6 +574,7 @@ def generate_candidates(request: PlanRequest, batch: int = 0) -> CandidateSet:
         jacobians=_subset(jac, keep, n_feat),
         margin_px=margin[keep],
         robust_margin_px=robust[keep],
+        size_px=size[keep],
         distance_m=dist[keep],
         tilt_deg=tilt[keep],
         considered=r.n_candidates,
@@ -556,9 +602,10 @@ def merge_candidates(sets: list[CandidateSet]) -> CandidateSet:
         T_base_flange=np.concatenate([s.T_base_flange for s in sets]),
         joints=np.concatenate([s.joints for s in sets]),
         jacobians=StationJacobians(*(np.concatenate([getattr(j, f) for j in jac]) for f in (
-            "uv_px", "valid", "d_uv_d_X", "d_uv_d_Y", "d_uv_d_robot"))),
+            "uv_px", "valid", "d_uv_d_X", "d_uv_d_Y", "d_uv_d_robot", "d_uv_d_intrinsics"))),
         margin_px=np.concatenate([s.margin_px for s in sets]),
         robust_margin_px=np.concatenate([s.robust_margin_px for s in sets]),
+        size_px=np.concatenate([s.size_px for s in sets]),
         distance_m=np.concatenate([s.distance_m for s in sets]),
         tilt_deg=np.concatenate([s.tilt_deg for s in sets]),
         considered=sum(s.considered for s in sets),
@@ -567,7 +614,31 @@ def merge_candidates(sets: list[CandidateSet]) -> CandidateSet:
     )
 
 
-def candidate_pool(request: PlanRequest) -> CandidateSet:
+def subset_candidates(cands: CandidateSet, keep: np.ndarray, stage: str) -> CandidateSet:
+    """The candidates where ``keep`` (K,) holds; the funnel gains ``stage`` with
+    their count."""
+    keep = np.asarray(keep, dtype=bool)
+    funnel = Funnel(stages=cands.funnel.stages + [(stage, int(keep.sum()))],
+                    reasons=Counter(cands.funnel.reasons), examples=dict(cands.funnel.examples))
+    jac = cands.jacobians
+    return CandidateSet(
+        T_camera_target=cands.T_camera_target[keep],
+        T_base_flange=cands.T_base_flange[keep],
+        joints=cands.joints[keep],
+        jacobians=StationJacobians(*(getattr(jac, f)[keep] for f in (
+            "uv_px", "valid", "d_uv_d_X", "d_uv_d_Y", "d_uv_d_robot", "d_uv_d_intrinsics"))),
+        margin_px=cands.margin_px[keep],
+        robust_margin_px=cands.robust_margin_px[keep],
+        size_px=cands.size_px[keep],
+        distance_m=cands.distance_m[keep],
+        tilt_deg=cands.tilt_deg[keep],
+        considered=cands.considered,
+        branch=cands.branch,
+        funnel=funnel,
+    )
+
+
+def candidate_pool(request: PlanRequest, first: CandidateSet | None = None) -> CandidateSet:
     """The feasible candidates the planner selects from.
 
     One batch of ``request.n_candidates``, then further batches while fewer
@@ -579,8 +650,10 @@ def candidate_pool(request: PlanRequest) -> CandidateSet:
     over that of 30 random ones went from 0.78 / 0.92 to 0.70 / 0.85
     (camera rotation / translation, 0.2 px corner noise; median of 6 trials
     of ``benchmarks/planning.py --no-solve``).
+
+    ``first`` is the first batch when already drawn (``generate_candidates(request)``).
     """
-    sets = [generate_candidates(request)]
+    sets = [generate_candidates(request) if first is None else first]
     while (sum(len(s) for s in sets) < request.min_feasible
            and (len(sets) + 1) * request.n_candidates <= request.max_candidates):
         sets.append(generate_candidates(request, batch=len(sets)))

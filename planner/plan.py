@@ -9,13 +9,29 @@ tour from and back to home (:mod:`planner.ordering`) whose every moveJ leg
 passes :func:`planner.safety.check_path`. Legs that fail are avoided by re-ordering;
 a station that cannot be joined safely is replaced by the next best one.
 
+Every view shows the whole target ``margin_px`` inside the image and is big:
+the target's size in the image (the square root of the projected outline's
+area, :func:`planner.visibility.projected_size_px`) is at least
+``min_target_px``. That is how the planner reads "the board ≥ 400 px inside
+the image borders" (issue 19): inside the borders by the margin, and at
+least 400 px across (the default).
+
+Views near the borders: when the solve may refine the intrinsics
+(``intrinsics_sigma`` given, see :func:`planner.selection.with_intrinsics_prior`
+and ``service.run.cell.planning_intrinsics_sigma``), they are unknowns of the
+information the selection maximises, held by their prior; the distortion is
+only observed far from the principal point, so the selection then takes
+views whose board reaches the image borders and corners. Without it the
+information, and so the plan, is that of ``X`` and ``Y`` alone.
+
 Frames: ``X_guess = T_cammount_camera`` and ``Y_guess = T_tgtmount_target``
-(:mod:`solver.problem`); poses in metres, joints in radians.
+(:mod:`solver.problem`); poses in metres, joints in radians, image sizes in
+pixels.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -24,8 +40,10 @@ from planner.candidates import (
     CandidateSet,
     camera_target_from_flange,
     candidate_pool,
+    generate_candidates,
     mount_capsules,
     mount_points,
+    subset_candidates,
 )
 from planner.kinematics import branch_of, fk, joint_travel_time_s
 from planner.models import URModel
@@ -43,9 +61,11 @@ from planner.selection import (
     sigma_from_information,
     station_information,
     station_jacobians,
+    with_intrinsics_prior,
 )
+from planner.visibility import intrinsics_names, largest_target_px
 from solver.problem import Intrinsics, Setup, TargetSpec
-from solver.targets import target_points
+from solver.targets import target_outline, target_points
 from solver.transforms import Array, transform_to_pose
 
 _BLOCKED_S = 1.0e6
@@ -81,6 +101,14 @@ class PlanRequest:
     tilt_band_deg : angle between the viewing ray and the target normal [deg].
     margin_px : smallest distance of the target to the image border [px], kept
         also under the guess errors below.
+    min_target_px : smallest size of the target in the image [px] (the square
+        root of the projected outline's area, predicted with the guesses); 0:
+        any size. At most :func:`planner.visibility.largest_target_px` (else
+        a :class:`PlanningError`).
+    intrinsics_sigma : 1-sigma ``(n,)`` of the intrinsics the solve refines
+        jointly (:func:`planner.visibility.intrinsics_names`; [px] for fx, fy,
+        cx, cy, [-] for the distortion), the prior that holds them there;
+        None: the intrinsics are fixed (known).
     pixel_noise_px : corner noise, 1 sigma per coordinate [px].
     robot_rot_noise_rad, robot_trans_noise_m : flange pose noise, 1 sigma per axis.
     speed_scale : fraction of the joint speed limits used for travel times.
@@ -114,6 +142,8 @@ class PlanRequest:
     distance_band_m: tuple[float, float] = (0.45, 0.9)
     tilt_band_deg: tuple[float, float] = (15.0, 45.0)
     margin_px: float = 40.0
+    min_target_px: float = 400.0
+    intrinsics_sigma: Array | None = None
     pixel_noise_px: float = 0.2
     robot_rot_noise_rad: float = 2e-4
     robot_trans_noise_m: float = 2e-4
@@ -132,6 +162,8 @@ class PlanRequest:
         self.q_home = np.asarray(self.q_home, dtype=float).reshape(6)
         self.X_guess = np.asarray(self.X_guess, dtype=float).reshape(4, 4)
         self.Y_guess = np.asarray(self.Y_guess, dtype=float).reshape(4, 4)
+        if self.intrinsics_sigma is not None:
+            self.intrinsics_sigma = np.asarray(self.intrinsics_sigma, dtype=float).ravel()
 
 
 @dataclass
@@ -146,6 +178,7 @@ class PlannedPose:
     distance_m, tilt_deg, margin_px : predicted view geometry (see
         :class:`planner.visibility.View`).
     robust_margin_px : worst-case margin under the guess errors (first order).
+    size_px : predicted size of the target in the image [px].
     """
 
     joints: Array
@@ -155,6 +188,7 @@ class PlannedPose:
     tilt_deg: float
     margin_px: float
     robust_margin_px: float = float("nan")
+    size_px: float = float("nan")
 
 
 @dataclass
@@ -215,19 +249,39 @@ def _travel_time_s(request: PlanRequest, path: Array) -> float:
 
 
 def request_information(request: PlanRequest, jac: StationJacobians) -> Array:
-    """Fisher information ``(K, 12, 12)`` of stations under the request's noise levels
-    (:func:`planner.selection.station_information`)."""
+    """Fisher information ``(K, p, p)`` of stations under the request's noise levels
+    (:func:`planner.selection.station_information`): ``p = 12`` (X, Y), or
+    ``12 + n`` with the intrinsics when ``request.intrinsics_sigma`` is given."""
     return station_information(
-        jac, request.pixel_noise_px, request.robot_rot_noise_rad, request.robot_trans_noise_m
+        jac, request.pixel_noise_px, request.robot_rot_noise_rad, request.robot_trans_noise_m,
+        intrinsics_free=request.intrinsics_sigma is not None,
     )
+
+
+def request_prior(request: PlanRequest) -> Array:
+    """Prior information ``(p, p)`` of the selection: the guess uncertainties of X
+    and Y and, with ``intrinsics_sigma``, the intrinsics' prior."""
+    prior = prior_information(
+        np.radians(request.X_guess_rot_err_deg), request.X_guess_trans_err_m,
+        np.radians(request.Y_guess_rot_err_deg), request.Y_guess_trans_err_m,
+    )
+    return with_intrinsics_prior(prior, request.intrinsics_sigma)
+
+
+def solve_prior(request: PlanRequest) -> Array:
+    """Prior information ``(p, p)`` the solve itself has: none on X and Y, the
+    intrinsics' prior when they are refined (:mod:`solver.refine`)."""
+    return with_intrinsics_prior(np.zeros((12, 12)), request.intrinsics_sigma)
 
 
 def predicted_sigma(request: PlanRequest, stations_T_base_flange: list[Array]) -> dict[str, float]:
     """Predicted 1-sigma of X and Y from stations at these flange poses.
 
     Uses the guesses as the true values, every feature corner in front of the
-    camera as observed, and the request's noise levels; no prior. Figures are
-    ``inf`` when the stations do not determine both unknowns.
+    camera as observed, and the request's noise levels; no prior on X and Y
+    (with the intrinsics free: theirs, as in the solve, and the figures are
+    marginal over them). Figures are ``inf`` when the stations do not
+    determine both unknowns.
     """
     T = np.asarray(stations_T_base_flange, dtype=float).reshape(-1, 4, 4)
     if len(T) == 0:
@@ -237,7 +291,8 @@ def predicted_sigma(request: PlanRequest, stations_T_base_flange: list[Array]) -
     M = T if request.setup == "eye_to_hand" else invert_batch(T)
     _, pts = target_points(request.target)
     jac = station_jacobians(request.setup, C, M, Y, pts, request.intrinsics)
-    return sigma_from_information(request_information(request, jac).sum(axis=0))
+    F = request_information(request, jac).sum(axis=0) + solve_prior(request)
+    return sigma_from_information(F)
 
 
 def _check_request(request: PlanRequest) -> None:
@@ -253,6 +308,50 @@ def _check_request(request: PlanRequest) -> None:
         raise PlanningError(f"distance_band_m {request.distance_band_m} must be 0 < min <= max")
     if not 0 <= t0 <= t1 < 90:
         raise PlanningError(f"tilt_band_deg {request.tilt_band_deg} must be 0 <= min <= max < 90")
+    why = target_size_problem(request.intrinsics, request.target, request.margin_px,
+                              request.min_target_px, request.distance_band_m)
+    if why:
+        raise PlanningError(f"min_target_px: {why}")
+    if request.intrinsics_sigma is not None:
+        n = len(intrinsics_names(request.intrinsics))
+        if request.intrinsics_sigma.shape != (n,) or not np.all(request.intrinsics_sigma > 0):
+            raise PlanningError(f"intrinsics_sigma must be {n} positive 1-sigmas "
+                                f"({', '.join(intrinsics_names(request.intrinsics))})")
+
+
+def target_size_problem(
+    intrinsics: Intrinsics,
+    target: TargetSpec,
+    margin_px: float,
+    min_target_px: float,
+    distance_band_m: tuple[float, float],
+) -> str | None:
+    """Why no view can show the target ``min_target_px`` big, or None.
+
+    Two necessary conditions: the image, less ``margin_px`` on every side,
+    holds a target of that size fronto-parallel
+    (:func:`planner.visibility.largest_target_px`); and the target, on the
+    axis fronto-parallel at the near end of ``distance_band_m``, is at least
+    that big (pinhole: ``sqrt(fx fy A) / d``, ``A`` the outline's area [m²]).
+    """
+    if not min_target_px >= 0:
+        return f"{min_target_px:g} px must be >= 0"
+    if min_target_px == 0:
+        return None
+    outline = target_outline(target)
+    room = largest_target_px(intrinsics.width, intrinsics.height, outline, margin_px)
+    if min_target_px > room:
+        return (f"{min_target_px:g} px is more than any view of the target can be: a "
+                f"{intrinsics.width}x{intrinsics.height} image holds it at most {room:.0f} px "
+                f"big with the {margin_px:g} px margin (square root of the target's area in "
+                "the image); lower min_target_px (or margin_px)")
+    area = float(np.linalg.norm(outline[1] - outline[0]) * np.linalg.norm(outline[3] - outline[0]))
+    near = float(np.sqrt(intrinsics.K[0, 0] * intrinsics.K[1, 1] * area) / distance_band_m[0])
+    if min_target_px > near:
+        return (f"{min_target_px:g} px is more than the target is even at the near end of the "
+                f"distance band ({distance_band_m[0]:g} m: {near:.0f} px): bring the band "
+                "nearer, use a bigger target or lower min_target_px")
+    return None
 
 
 def _order_safely(
@@ -340,11 +439,13 @@ def _infeasible_reason(request: PlanRequest, cands: CandidateSet) -> str:
     if counts[1] == 0:
         head = "the target cannot be seen from any candidate pose"
     elif counts[2] == 0:
+        head = f"no candidate pose shows the target at least {request.min_target_px:g} px big"
+    elif counts[3] == 0:
         head = (
             "no candidate pose keeps the target in view if the guesses are as far off as "
             "allowed"
         )
-    elif counts[3] == 0:
+    elif counts[4] == 0:
         head = "the envelope excludes every candidate"
     elif len(cands) == 0:
         head = "no candidate pose from which the target is seen is reachable and safe"
@@ -355,8 +456,68 @@ def _infeasible_reason(request: PlanRequest, cands: CandidateSet) -> str:
         )
     return (
         f"{head}: {cands.funnel.summary()}. Widen the distance or tilt band, relax the "
-        "envelope, lower margin_px or the guess errors, or move home nearer the view."
+        "envelope, lower margin_px, min_target_px or the guess errors, or move home nearer the "
+        "view."
     )
+
+
+def _size_for_the_guess_errors(
+    request: PlanRequest, cands: CandidateSet
+) -> tuple[CandidateSet, str | None]:
+    """The bigger half of the candidates when no ``min_target_px`` view stays in view.
+
+    Keeping the whole target in view under the worst guess error takes room
+    on every side (about ``f · rotation error`` plus ``f · translation error
+    / distance`` per mount, first order): with hand-typed guesses (5 deg /
+    50 mm) some 300 px on the sim cells, which leaves a 400 px target no
+    view. Visibility comes first: when too few candidates are feasible and
+    some were refused for their size, the pool is drawn again without the
+    size rule (for twice ``min_feasible``) and its bigger half kept (size at
+    least the median), with a note saying so. A run plans from the
+    bootstrap's measured mounts, whose errors are a fraction of that.
+    Returns ``cands`` unchanged (and no note) otherwise.
+    """
+    if not _refused_for_size(request, cands):
+        return cands, None
+    free = candidate_pool(replace(request, min_target_px=0.0,
+                                  min_feasible=2 * request.min_feasible))
+    if len(free) < 2 * request.n_poses:
+        return cands, None
+    size = float(np.median(free.size_px))
+    if size >= request.min_target_px:
+        return cands, None
+    keep = free.size_px >= size
+    out = subset_candidates(free, keep, f"at least {size:.0f} px in size (median)")
+    return out, (
+        f"no view of the target {request.min_target_px:g} px big stays in view if the guesses "
+        f"are off by {request.X_guess_rot_err_deg:g} deg / {1000 * request.X_guess_trans_err_m:g}"
+        f" mm (camera) and {request.Y_guess_rot_err_deg:g} deg / "
+        f"{1000 * request.Y_guess_trans_err_m:g} mm (target): planned from the bigger half of "
+        f"the {len(free)} views that do ({size:.0f} px and more)"
+    )
+
+
+def _refused_for_size(request: PlanRequest, cands: CandidateSet) -> bool:
+    return request.min_target_px > 0 and any(
+        k.startswith("target smaller than") for k in cands.funnel.reasons
+    )
+
+
+def selection_pool(request: PlanRequest) -> tuple[CandidateSet, list[str]]:
+    """The candidates the selection picks from and notes on how they were drawn:
+    :func:`planner.candidates.candidate_pool`, or, when too few of them are
+    feasible, the bigger half of the views that stay in view
+    (:func:`_size_for_the_guess_errors`; straight away when the first batch
+    has none because of the size rule: more batches of it would not)."""
+    first = generate_candidates(request)
+    if len(first) == 0 and _refused_for_size(request, first):
+        cands = first
+    else:
+        cands = candidate_pool(request, first=first)
+    if len(cands) >= request.n_poses:
+        return cands, []
+    cands, note = _size_for_the_guess_errors(request, cands)
+    return cands, [note] if note else []
 
 
 def plan_poses(request: PlanRequest) -> Plan:
@@ -379,17 +540,15 @@ def plan_poses(request: PlanRequest) -> Plan:
     )
     if reason:
         raise PlanningError(f"the home configuration is not safe: {reason}")
-    cands = candidate_pool(request)
+    cands, notes = selection_pool(request)
     if len(cands) < request.n_poses:
         raise PlanningError(_infeasible_reason(request, cands))
     F = request_information(request, cands.jacobians)
     factors = information_factors(F)
-    prior = prior_information(
-        np.radians(request.X_guess_rot_err_deg), request.X_guess_trans_err_m,
-        np.radians(request.Y_guess_rot_err_deg), request.Y_guess_trans_err_m,
-    )
+    prior = request_prior(request)
     selected = d_optimal(factors, request.n_poses, prior)
-    order, q_run, notes = _order_safely(request, cands, selected, factors, prior)
+    order, q_run, repairs = _order_safely(request, cands, selected, factors, prior)
+    notes += repairs
     path = np.vstack([request.q_home, q_run, request.q_home])
     travel = _travel_time_s(request, path)
     poses = [
@@ -401,13 +560,14 @@ def plan_poses(request: PlanRequest) -> Plan:
             tilt_deg=float(cands.tilt_deg[i]),
             margin_px=float(cands.margin_px[i]),
             robust_margin_px=float(cands.robust_margin_px[i]),
+            size_px=float(cands.size_px[i]),
         )
         for i, q in zip(order, q_run, strict=True)
     ]
     branch = branch_of(request.model, request.q_home)
     return Plan(
         poses=poses,
-        predicted_sigma=sigma_from_information(F[order].sum(axis=0)),
+        predicted_sigma=sigma_from_information(F[order].sum(axis=0) + solve_prior(request)),
         branch=branch,
         travel_time_s=float(travel),
         candidates_considered=cands.considered,

@@ -14,6 +14,22 @@ the corners, so a station's corner covariance is
 ``F_k = J_θᵀ (sigma_px² I + J_robot Σ_robot J_robotᵀ)⁻¹ J_θ`` (rank ≤ 6),
 evaluated with the Woodbury identity.
 
+Intrinsics as unknowns
+----------------------
+When the solve may refine the intrinsics jointly (:mod:`solver.refine`),
+they are unknowns too: ``θ = [dX, dY, dI]`` with ``dI`` the change of
+``[fx, fy, cx, cy, dist...]`` (:func:`planner.visibility.intrinsics_names`,
+``n`` of them), ``J_θ`` gains the columns ``d uv / d I`` and ``F_k`` is
+``(12 + n) x (12 + n)`` of rank ≤ ``6 + n``, held by the solver's prior on
+the intrinsics (:func:`solver.refine.intrinsics_prior_sigma`). Nothing else
+changes: the same D-optimal criterion on the larger ``θ`` then values what
+a view tells about the intrinsics, and the distortion terms (``k1 r²``,
+``k2 r⁴``, the tangential ones) are only observed far from the principal
+point — views whose board reaches the image borders and corners add most
+there. ``log det`` of the joint information is that of the intrinsics block
+plus that of ``X``, ``Y`` given the intrinsics (Schur complement), so when
+the intrinsics are held tightly the criterion is the fixed-intrinsics one.
+
 Predicted 1-sigma
 -----------------
 The covariance of the set is ``inv(Σ F_k)``. Each reported figure is the RMS
@@ -82,6 +98,8 @@ class StationJacobians:
     d_uv_d_X, d_uv_d_Y : (K, P, 2, 6) derivatives w.r.t. right twists of X, Y.
     d_uv_d_robot : (K, P, 2, 6) derivative w.r.t. a right twist of the
         reported ``T_base_flange`` (flange frame).
+    d_uv_d_intrinsics : (K, P, 2, n) derivative w.r.t. the intrinsics
+        (:func:`planner.visibility.intrinsics_names`) [px/px, px].
     """
 
     uv_px: Array
@@ -89,6 +107,7 @@ class StationJacobians:
     d_uv_d_X: Array
     d_uv_d_Y: Array
     d_uv_d_robot: Array
+    d_uv_d_intrinsics: Array
 
 
 def station_jacobians(
@@ -120,7 +139,8 @@ def station_jacobians(
     else:
         G_robot = -adjoint_batch(invert_batch(M @ Y))
     J_robot = (J_eps.reshape(K, 2 * P, 6) @ G_robot).reshape(K, P, 2, 6)
-    return StationJacobians(proj.uv_px, proj.valid, J_X, J_eps, J_robot)
+    return StationJacobians(proj.uv_px, proj.valid, J_X, J_eps, J_robot,
+                            proj.d_uv_d_intrinsics)
 
 
 def station_information(
@@ -129,17 +149,23 @@ def station_information(
     robot_rot_noise_rad: float,
     robot_trans_noise_m: float,
     mask: np.ndarray | None = None,
+    intrinsics_free: bool = False,
 ) -> Array:
-    """Fisher information ``(K, 12, 12)`` of each station on ``[dX, dY]``.
+    """Fisher information of each station on ``[dX, dY]``, ``(K, 12, 12)``,
+    or on ``[dX, dY, dI]``, ``(K, 12 + n, 12 + n)``, with ``intrinsics_free``
+    (see the module doc).
 
     ``mask`` (K, P) selects the observed points (default: the valid ones).
     """
     K, P = jac.valid.shape
     use = jac.valid if mask is None else (mask & jac.valid)
     w = use[..., None, None].astype(float)
-    Jt = np.concatenate([jac.d_uv_d_X, jac.d_uv_d_Y], axis=-1) * w
+    blocks = [jac.d_uv_d_X, jac.d_uv_d_Y]
+    if intrinsics_free:
+        blocks.append(jac.d_uv_d_intrinsics)
+    Jt = np.concatenate(blocks, axis=-1) * w
     Jr = jac.d_uv_d_robot * w
-    Jt = Jt.reshape(K, 2 * P, 12)
+    Jt = Jt.reshape(K, 2 * P, Jt.shape[-1])
     Jr = Jr.reshape(K, 2 * P, 6)
     s2 = float(pixel_noise_px) ** 2
     JtT = np.swapaxes(Jt, 1, 2)
@@ -153,9 +179,15 @@ def station_information(
     return (A - B @ np.linalg.solve(D, np.swapaxes(B, -1, -2))) / s2
 
 
-def information_factors(F: Array, rank: int = 6) -> Array:
-    """``L`` ``(K, 12, rank)`` with ``F_k ≈ L_k L_kᵀ`` (largest eigenpairs)."""
+def information_factors(F: Array, rank: int | None = None) -> Array:
+    """``L`` ``(K, p, rank)`` with ``F_k ≈ L_k L_kᵀ`` (largest eigenpairs).
+
+    ``F`` is ``(K, p, p)``; a station's view has six degrees of freedom (its
+    pose) besides the ``p - 12`` intrinsics, so the rank is at most ``p - 6``
+    (the default).
+    """
     F = 0.5 * (F + np.swapaxes(F, -1, -2))
+    rank = F.shape[-1] - 6 if rank is None else rank
     w, V = np.linalg.eigh(F)
     w, V = w[..., -rank:], V[..., -rank:]
     return V * np.sqrt(np.maximum(w, 0.0))[..., None, :]
@@ -167,6 +199,20 @@ def prior_information(
     """Diagonal prior information (12, 12) from 1-sigma guess uncertainties."""
     sig = np.array([X_rot_rad] * 3 + [X_trans_m] * 3 + [Y_rot_rad] * 3 + [Y_trans_m] * 3)
     return np.diag(1.0 / sig**2)
+
+
+def with_intrinsics_prior(prior: Array, intrinsics_sigma: Array | None) -> Array:
+    """``prior`` (12, 12) extended by the diagonal information ``1 / sigma²``
+    of the intrinsics ``(n,)`` [px, -] to ``(12 + n, 12 + n)``; ``prior``
+    itself when ``intrinsics_sigma`` is None (intrinsics fixed)."""
+    if intrinsics_sigma is None:
+        return np.asarray(prior, dtype=float)
+    sig = np.asarray(intrinsics_sigma, dtype=float)
+    n = 12 + len(sig)
+    out = np.zeros((n, n))
+    out[:12, :12] = prior
+    out[12:, 12:] = np.diag(1.0 / sig**2)
+    return out
 
 
 def log_det(F: Array) -> float:
@@ -186,9 +232,10 @@ def greedy_d_optimal(
 
     Parameters
     ----------
-    factors : (K, 12, r) information factors.
+    factors : (K, p, r) information factors (p = 12, or 12 + n with the
+        intrinsics free).
     n : total number of stations wanted (including ``chosen``).
-    prior : (12, 12) prior information (positive definite).
+    prior : (p, p) prior information (positive definite).
     chosen : stations already in the set, kept first.
     allowed : (K,) mask of stations that may be added.
 
@@ -202,7 +249,7 @@ def greedy_d_optimal(
     picked = list(chosen or [])
     free = np.ones(K, dtype=bool) if allowed is None else np.asarray(allowed, dtype=bool).copy()
     free[picked] = False
-    F = np.asarray(prior, dtype=float) + sum((L[k] @ L[k].T for k in picked), np.zeros((12, 12)))
+    F = np.asarray(prior, dtype=float) + sum((L[k] @ L[k].T for k in picked), 0.0)
     eye = np.eye(r)
     LT = np.swapaxes(L, 1, 2)
     while len(picked) < n and free.any():
@@ -239,9 +286,9 @@ def exchange_d_optimal(
 
     Parameters
     ----------
-    factors : (K, 12, r) information factors.
+    factors : (K, p, r) information factors.
     picked : the starting set (e.g. from :func:`greedy_d_optimal`).
-    prior : (12, 12) prior information (positive definite).
+    prior : (p, p) prior information (positive definite).
     allowed : (K,) mask of stations that may be swapped in.
     max_swaps : at most this many swaps (default ``10 * len(picked)``).
     rel_tol : a swap must raise the log-det by more than this share of its
@@ -260,7 +307,7 @@ def exchange_d_optimal(
     may = np.ones(K, dtype=bool) if allowed is None else np.asarray(allowed, dtype=bool)
     free = may.copy()
     free[picked] = False
-    F = np.asarray(prior, dtype=float) + sum((L[k] @ L[k].T for k in picked), np.zeros((12, 12)))
+    F = np.asarray(prior, dtype=float) + sum((L[k] @ L[k].T for k in picked), 0.0)
     eye = np.eye(r)
     LT = np.swapaxes(L, 1, 2)
     limit = 10 * len(picked) if max_swaps is None else max_swaps
@@ -302,7 +349,9 @@ def d_optimal(
 
 
 def sigma_from_information(F: Array) -> dict[str, float]:
-    """Predicted 1-sigma (RMS over axes) of X and Y from their information (12, 12).
+    """Predicted 1-sigma (RMS over axes) of X and Y from their information
+    ``(12, 12)``, or from ``(12 + n, 12 + n)`` with the intrinsics (the X, Y
+    block of its inverse: marginal over the intrinsics).
 
     Returns ``inf`` figures when the information is singular (too few or
     degenerate stations).

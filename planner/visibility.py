@@ -8,6 +8,14 @@ Image margins are measured to the pixel-centre border of the image: a point at
 ``(u, v)`` has margin ``min(u, W - 1 - u, v, H - 1 - v)`` [px], negative outside.
 The margin of a view covers every feature corner and the four corners of the
 printed pattern's outline.
+
+The size of a view is the square root of the image area [px²] of the
+quadrilateral of the printed pattern's four outline corners as projected
+(distorted): the side of the square of the same area, independent of the
+roll of the target in the image. A fronto-parallel 270x180 mm board at
+0.6 m before a camera of f = 1400 px has size ``1400 * sqrt(0.27 * 0.18) /
+0.6`` = 514 px (its bounding box is 630x420 px); a tilt ``t`` shrinks it by
+about ``sqrt(cos t)``.
 """
 
 from __future__ import annotations
@@ -24,6 +32,9 @@ from solver.transforms import Array
 
 _MIN_DEPTH_M = 1e-3
 _WRAP_FACTOR = 0.5
+#: The intrinsics of a pinhole camera with OpenCV's plumb_bob distortion, in
+#: the order the solver refines them (:mod:`solver.refine`).
+INTRINSICS_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 
 
 @dataclass
@@ -43,6 +54,8 @@ class View:
     tilt_deg : angle between the ray to the target centre and the target normal
         [deg]; 0 is fronto-parallel, above 90 the back of the target is seen.
     facing : the printed face is towards the camera (``tilt_deg < 90``).
+    size_px : square root of the projected outline's area [px]
+        (:func:`projected_size_px`).
     """
 
     corners_px: Array
@@ -52,6 +65,7 @@ class View:
     distance_m: float
     tilt_deg: float
     facing: bool
+    size_px: float = float("nan")
 
 
 def image_margin_px(uv_px: Array, intrinsics: Intrinsics) -> Array:
@@ -59,6 +73,50 @@ def image_margin_px(uv_px: Array, intrinsics: Intrinsics) -> Array:
     u, v = uv_px[..., 0], uv_px[..., 1]
     w, h = float(intrinsics.width - 1), float(intrinsics.height - 1)
     return np.minimum(np.minimum(u, w - u), np.minimum(v, h - v))
+
+
+def projected_size_px(outline_px: Array) -> Array:
+    """Size [px] of projected outlines ``(..., 4, 2)``: the square root of the
+    area of the quadrilateral through the four corners in order (shoelace
+    formula), shape ``outline_px.shape[:-2]``."""
+    o = np.asarray(outline_px, dtype=float)
+    x, y = o[..., 0], o[..., 1]
+    twice = np.sum(x * np.roll(y, -1, axis=-1) - y * np.roll(x, -1, axis=-1), axis=-1)
+    return np.sqrt(0.5 * np.abs(twice))
+
+
+def largest_target_px(
+    width: int, height: int, outline_m: Array, margin_px: float
+) -> float:
+    """Largest size [px] a fronto-parallel target of this outline can have
+    with the whole outline ``margin_px`` inside a ``width`` x ``height`` image.
+
+    The outline's rectangle (sides ``a >= b`` [m], aspect ``r = a / b``) is
+    scaled until it touches the image shrunk by the margin on every side,
+    its long side along the image's u or v axis, whichever holds the larger
+    one: a size ``s`` has sides ``s sqrt(r)`` by ``s / sqrt(r)`` [px].
+    Perspective and tilt only shrink a view of a given extent, so no view
+    of a larger size fits (up to distortion, which barrel lenses make
+    smaller still near the borders). 0 when the margin leaves no room.
+
+    Parameters
+    ----------
+    width, height : image size [px].
+    outline_m : (4, 3) outline corners in order, target frame [m].
+    margin_px : room to keep to every border [px].
+    """
+    c = np.asarray(outline_m, dtype=float).reshape(4, 3)
+    a = float(np.linalg.norm(c[1] - c[0]))
+    b = float(np.linalg.norm(c[3] - c[0]))
+    a, b = max(a, b), min(a, b)
+    if b <= 0.0:
+        return 0.0
+    r = np.sqrt(a / b)
+    W = max(0.0, width - 1.0 - 2.0 * margin_px)
+    H = max(0.0, height - 1.0 - 2.0 * margin_px)
+    along_u = min(W / r, H * r)
+    along_v = min(H / r, W * r)
+    return float(max(along_u, along_v))
 
 
 def pose_geometry(T_camera_target: Array, center_target_m: Array) -> tuple[Array, Array]:
@@ -114,6 +172,7 @@ def predict_view(intrinsics: Intrinsics, target: TargetSpec, T_camera_target: Ar
         distance_m=float(dist),
         tilt_deg=float(tilt),
         facing=facing,
+        size_px=float(projected_size_px(uv[len(pts):])),
     )
 
 
@@ -127,18 +186,35 @@ class BatchProjection:
     d_uv_d_point : (K, P, 2, 3) derivative of each image point with respect to
         its camera-frame position [px/m].
     valid : (K, P) point in front of the camera and not folded back by distortion.
+    d_uv_d_intrinsics : (K, P, 2, n) derivative of each image point with
+        respect to the intrinsics ``[fx, fy, cx, cy, dist...]`` [px/px, px]
+        in the order of :data:`INTRINSICS_NAMES` (the solver's joint
+        refinement, :mod:`solver.refine`).
     """
 
     uv_px: Array
     d_uv_d_point: Array
     valid: np.ndarray
+    d_uv_d_intrinsics: Array | None = None
+
+
+def intrinsics_names(intrinsics: Intrinsics) -> tuple[str, ...]:
+    """Names of the intrinsics the solver refines jointly, in its order
+    (:func:`solver.refine.intrinsics_prior_sigma`): ``fx, fy, cx, cy`` and
+    ``k1, k2, p1, p2, k3`` (plumb_bob, rational_polynomial: the first five
+    coefficients) or ``k1 .. k4`` (fisheye)."""
+    if intrinsics.model == "fisheye":
+        return INTRINSICS_NAMES[:4] + ("k1", "k2", "k3", "k4")
+    return INTRINSICS_NAMES
 
 
 def project_batch(points_camera_m: Array, intrinsics: Intrinsics) -> BatchProjection:
     """Project camera-frame points ``(K, P, 3)`` [m] with their Jacobians.
 
     One OpenCV call projects every point at the identity pose; the Jacobian
-    with respect to that pose's translation is then ``d(u, v)/d(point)``.
+    with respect to that pose's translation is then ``d(u, v)/d(point)``;
+    the same call gives the derivatives with respect to the intrinsics
+    (:func:`intrinsics_names`).
     """
     pts = np.asarray(points_camera_m, dtype=float)
     shape = pts.shape[:-1]
@@ -151,14 +227,48 @@ def project_batch(points_camera_m: Array, intrinsics: Intrinsics) -> BatchProjec
             flat.reshape(1, -1, 3), zero, zero, intrinsics.K, intrinsics.dist[:4]
         )
         d_point = jac[:, 11:14]
+        d_intr = jac[:, 0:8]
     else:
         img, jac = cv2.projectPoints(flat, zero, zero, intrinsics.K, intrinsics.dist)
         d_point = jac[:, 3:6]
+        d_intr = np.zeros((len(jac), len(INTRINSICS_NAMES)))
+        m = min(len(INTRINSICS_NAMES) - 4, jac.shape[1] - 10)
+        d_intr[:, :4] = jac[:, 6:10]
+        d_intr[:, 4:4 + m] = jac[:, 10:10 + m]
+    n = d_intr.shape[1]
     return BatchProjection(
         uv_px=img.reshape(*shape, 2),
         d_uv_d_point=d_point.reshape(*shape, 2, 3),
         valid=valid.reshape(shape),
+        d_uv_d_intrinsics=d_intr.reshape(*shape, 2, n),
     )
+
+
+def corner_sigma_px(intrinsics: Intrinsics, sigma: Array, margin_px: float = 0.0) -> float:
+    """Predicted 1-sigma [px] of the image position of what the image corners show.
+
+    The rays through the four image corners (inset by ``margin_px``) are
+    projected with the derivatives ``J`` (2 x n) of :func:`project_batch`
+    with respect to the intrinsics (:func:`intrinsics_names`) and their
+    independent 1-sigmas ``sigma`` (n,): per corner
+    ``sqrt(trace(J diag(sigma²) Jᵀ) / 2)`` (RMS over u and v); the largest
+    of the four is returned. Where the principal point, the focal lengths
+    and the distortion are least certain together, which is where a camera
+    model that is off shows most.
+    """
+    w, h = float(intrinsics.width - 1), float(intrinsics.height - 1)
+    m = float(margin_px)
+    pix = np.array([[m, m], [w - m, m], [w - m, h - m], [m, h - m]], dtype=float)
+    src = pix.reshape(-1, 1, 2)
+    if intrinsics.model == "fisheye":
+        norm = cv2.fisheye.undistortPoints(src, intrinsics.K, intrinsics.dist[:4])
+    else:
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+        norm = cv2.undistortPoints(src, intrinsics.K, intrinsics.dist, None, None, None, crit)
+    rays = np.column_stack([norm.reshape(-1, 2), np.ones(4)])
+    J = project_batch(rays[None], intrinsics).d_uv_d_intrinsics[0]
+    var = np.einsum("pan,n->pa", J**2, np.asarray(sigma, dtype=float) ** 2)
+    return float(np.max(np.sqrt(var.mean(axis=1))))
 
 
 def skew_batch(p: Array) -> Array:

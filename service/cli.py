@@ -342,6 +342,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         print(_dump(plan_document(plan, cfg, X, Y, "guess")))
         return 0
     print(_plan_table(plan.to_json_dict()))
+    for note in plan.notes:
+        print(f"note: {note}")
     if args.preview:
         print(f"preview: {args.preview}")
     return 0

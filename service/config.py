@@ -160,6 +160,21 @@ class CameraConfig(_Strict):
     body_radius_m: float = Field(0.045, gt=0, le=0.5)
     body_length_m: float = Field(0.1, ge=0, le=1.0)
     max_bad_frames: int = Field(3, ge=1, le=100)  # unusable (stale/black) frames in a row: abort
+    # 1-sigma of the intrinsics as `handeye intrinsics` reports them (fx, fy, cx, cy [px],
+    # k1, k2, p1, p2, k3 or fisheye k1..k4 [-]); the planner judges from them whether
+    # solve.refine_intrinsics auto needs views near the image borders (docs/conventions.md)
+    intrinsics_sigma: dict[str, Annotated[float, Field(ge=0)]] | None = None
+
+    @field_validator("intrinsics_sigma")
+    @classmethod
+    def _sigma_names(cls, v: dict[str, float] | None) -> dict[str, float] | None:
+        from solver.intrinsics_report import SIGMA_NAMES
+
+        for name in v or {}:
+            if name not in SIGMA_NAMES:
+                raise _SubKeyError(name, f"unknown intrinsics parameter; expected some of "
+                                         f"{', '.join(SIGMA_NAMES)}")
+        return v
 
     @field_validator("K")
     @classmethod
@@ -232,6 +247,9 @@ class PlanConfig(_Strict):
     distance_band_m: tuple[float, float] = (0.45, 0.9)
     tilt_band_deg: tuple[float, float] = (15.0, 45.0)
     margin_px: float = Field(40.0, ge=0)
+    # smallest size of the target in every planned view: the square root of its area in the
+    # image [px] (docs/conventions.md, "Planned views")
+    min_target_px: float = Field(400.0, ge=0)
     bootstrap_rotation_deg: float = Field(6.0, gt=0, le=30)
     bootstrap_translation_m: float = Field(0.02, ge=0, le=0.1)
     bootstrap_retakes: int = Field(2, ge=0, le=10)

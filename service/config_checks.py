@@ -60,6 +60,15 @@ def _camera(cfg) -> Iterator[Problem]:
     elif n not in allowed:
         yield "camera.dist", (f"{n} coefficients do not fit distortion_model "
                               f"{c.distortion_model} (takes {' or '.join(map(str, allowed))})")
+    if c.intrinsics_sigma:
+        from planner.visibility import intrinsics_names
+
+        names = intrinsics_names(c.intrinsics())
+        for name in c.intrinsics_sigma:
+            if name not in names:
+                yield f"camera.intrinsics_sigma.{name}", (
+                    f"not a parameter of distortion_model {c.distortion_model} as the solver "
+                    f"refines it ({', '.join(names)})")
 
 
 def _is_loopback(host: str) -> bool:
@@ -122,6 +131,13 @@ def _plan(cfg) -> Iterator[Problem]:
     if p.max_candidates < p.n_candidates:
         yield "plan.max_candidates", (f"{p.max_candidates} is fewer than plan.n_candidates "
                                       f"({p.n_candidates}), the size of one batch")
+    if cfg.camera.K is not None and 0 < d0 <= d1:
+        from planner.plan import target_size_problem
+
+        why = target_size_problem(cfg.camera.intrinsics(), cfg.target.spec(), p.margin_px,
+                                  p.min_target_px, (d0, d1))
+        if why:
+            yield "plan.min_target_px", why.replace("margin_px", "plan.margin_px")
     if cfg.acceptance.min_samples > p.n_poses:
         yield "acceptance.min_samples", (f"{cfg.acceptance.min_samples} is more than "
                                          f"plan.n_poses ({p.n_poses}): no run could be accepted")

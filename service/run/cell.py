@@ -93,7 +93,7 @@ def plan_request(
     """
     p = config.plan
     g = guess_errors or config_guess_errors(config)
-    return PlanRequest(
+    request = PlanRequest(
         setup=config.setup,
         model=get_model(config.robot.model),
         q_home=np.asarray(q_home if q_home is not None else config.robot.home_joints_rad),
@@ -109,6 +109,7 @@ def plan_request(
         distance_band_m=tuple(p.distance_band_m),
         tilt_band_deg=tuple(p.tilt_band_deg),
         margin_px=p.margin_px,
+        min_target_px=p.min_target_px,
         **planning_noise(p),
         speed_scale=config.robot.speed_scale if speed_scale is None else speed_scale,
         speed_rad_s=config.robot.speed_rad_s,
@@ -120,6 +121,45 @@ def plan_request(
         Y_guess_trans_err_m=g.target_m,
         tool_bodies=tool_body_sizes(config),
     )
+    request.intrinsics_sigma = planning_intrinsics_sigma(
+        config, request.pixel_noise_px, request.margin_px)
+    return request
+
+
+def planning_intrinsics_sigma(
+    config: CellConfig, pixel_noise_px: float, margin_px: float = 0.0
+) -> Array | None:
+    """The intrinsics' prior 1-sigma for the planner, or None to plan them as known.
+
+    The planner plans for what the solve estimates (:mod:`planner.selection`):
+
+    - ``solve.refine_intrinsics: true``: refined jointly, held by the
+      solver's prior (:func:`solver.refine.intrinsics_prior_sigma`);
+    - ``false``: fixed, None (the plan of X and Y alone);
+    - ``auto``: refined when the data show the given ones do not fit, which
+      only views reaching the image borders can show. They are planned as
+      refined (the solver's prior) unless they are *well known*: every
+      parameter's 1-sigma is given in ``camera.intrinsics_sigma`` and the
+      predicted 1-sigma of the image corners from them
+      (:func:`planner.visibility.corner_sigma_px`, corners inset by the
+      margin) is at most the planner's corner noise ``pixel_noise_px``, so
+      the model error is below what a view can see.
+    """
+    from planner.visibility import corner_sigma_px, intrinsics_names
+    from solver.refine import intrinsics_prior_sigma
+
+    refine = config.solve.refine_intrinsics
+    if refine is False:
+        return None
+    intr = intrinsics_of(config)
+    prior = intrinsics_prior_sigma(intr)
+    given = config.camera.intrinsics_sigma or {}
+    names = intrinsics_names(intr)
+    if refine == "auto" and all(n in given for n in names):
+        sigma = np.array([given[n] for n in names], dtype=float)
+        if corner_sigma_px(intr, sigma, margin_px) <= pixel_noise_px:
+            return None
+    return prior
 
 
 def tool_body_sizes(config: CellConfig) -> ToolBodySizes:

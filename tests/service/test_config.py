@@ -169,3 +169,44 @@ def test_sim_render_section_gives_the_image_formation_and_ideal_switches_it_off(
     assert RenderConfig(ideal=True).image_formation().ideal
     extra = RenderConfig(blur_sigma_px=0.8).image_formation()
     assert extra.lens_blur_sigma_px == pytest.approx(1.0)
+
+
+WELL_KNOWN = {"fx": 0.05, "fy": 0.05, "cx": 0.03, "cy": 0.03, "k1": 1e-5, "k2": 1e-5,
+              "p1": 1e-6, "p2": 1e-6, "k3": 1e-5}
+
+
+def _planning_sigma(refine, intrinsics_sigma=None):
+    from service.run.cell import plan_request
+
+    data = _sim()
+    data["solve"]["refine_intrinsics"] = refine
+    if intrinsics_sigma is not None:
+        data["camera"]["intrinsics_sigma"] = intrinsics_sigma
+    cfg = parse_config(data, "cell.yaml")
+    return cfg, plan_request(cfg, *cfg.guesses()).intrinsics_sigma
+
+
+def test_the_plan_takes_the_intrinsics_as_known_when_the_solve_keeps_them_fixed():
+    assert _planning_sigma(False)[1] is None
+
+
+@pytest.mark.parametrize("refine", [True, "auto"])
+def test_the_plan_takes_the_intrinsics_as_refined_with_the_solvers_prior(refine):
+    from service.run.cell import intrinsics_of
+    from solver.refine import intrinsics_prior_sigma
+
+    cfg, sigma = _planning_sigma(refine)
+    np.testing.assert_array_equal(sigma, intrinsics_prior_sigma(intrinsics_of(cfg)))
+
+
+def test_auto_plans_well_known_intrinsics_as_known():
+    assert _planning_sigma("auto", WELL_KNOWN)[1] is None
+
+
+def test_auto_plans_intrinsics_as_refined_when_the_corners_are_less_certain_than_a_corner():
+    # cx, cy known to 0.5 px: the image corners are off by more than the 0.2 px corner noise
+    assert _planning_sigma("auto", {**WELL_KNOWN, "cx": 0.5, "cy": 0.5})[1] is not None
+
+
+def test_refining_plans_the_intrinsics_as_refined_however_well_known():
+    assert _planning_sigma(True, WELL_KNOWN)[1] is not None

@@ -317,3 +317,34 @@ def test_a_value_outside_a_union_is_named_by_its_key_with_every_alternative():
     d = _sim(solve__refine_intrinsics="sometimes")
     assert _error(d) == ("cell.yaml: solve.refine_intrinsics: Input should be a valid boolean, "
                          "unable to interpret input or Input should be 'auto'")
+
+
+def test_an_image_that_cannot_hold_a_400_px_target_names_plan_min_target_px():
+    d = _sim(camera__width=512, camera__height=384,
+             camera__K=[[700.0, 0.0, 256.0], [0.0, 700.0, 192.0], [0.0, 0.0, 1.0]])
+    assert _error(d).startswith(
+        "cell.yaml: plan.min_target_px: 400 px is more than any view of the target can be: a "
+        "512x384 image holds it at most 352 px big with the 40 px margin")
+
+
+def test_a_target_too_small_at_the_near_end_of_the_band_names_plan_min_target_px():
+    d = _sim(plan__distance_band_m=[1.5, 2.0])
+    assert _error(d).startswith(
+        "cell.yaml: plan.min_target_px: 400 px is more than the target is even at the near end "
+        "of the distance band (1.5 m: 206 px)")
+
+
+def test_a_negative_min_target_px_is_refused():
+    assert _error(_sim(plan__min_target_px=-1.0)).startswith("cell.yaml: plan.min_target_px: ")
+
+
+def test_an_unknown_intrinsics_sigma_name_is_refused_with_its_key():
+    d = _sim(camera__intrinsics_sigma={"fx": 0.5, "k7": 0.01})
+    assert _error(d).startswith("cell.yaml: camera.intrinsics_sigma.k7: unknown intrinsics "
+                                "parameter")
+
+
+def test_an_intrinsics_sigma_the_distortion_model_lacks_is_refused_with_its_key():
+    d = _sim(camera__intrinsics_sigma={"fx": 0.5, "k4": 0.01})
+    assert _error(d).startswith("cell.yaml: camera.intrinsics_sigma.k4: not a parameter of "
+                                "distortion_model plumb_bob")
