@@ -98,7 +98,7 @@ plan:
   distance_band_m: [0.45, 0.9]      # EDIT: [near, far] camera to target centre, where the lens is in focus
   tilt_band_deg: [15.0, 45.0]
   margin_px: 60.0                   # target corners this far inside the image border
-  min_target_px: 400.0              # the target at least this big in every view (sqrt of its area in the image)
+  min_target_px: 0.0                # the target at least this big in every view (sqrt of its area in the image; 0: any)
   bootstrap_rotation_deg: 5.0       # the bootstrap's small moves at home: rotations about three
   bootstrap_translation_m: 0.02     # flange axes and translations along two
   bootstrap_retakes: 2              # a bad frame or a view that does not fit is retaken this often

@@ -249,7 +249,7 @@ class PlanConfig(_Strict):
     margin_px: float = Field(40.0, ge=0)
     # smallest size of the target in every planned view: the square root of its area in the
     # image [px] (docs/conventions.md, "Planned views")
-    min_target_px: float = Field(400.0, ge=0)
+    min_target_px: float = Field(0.0, ge=0)
     bootstrap_rotation_deg: float = Field(6.0, gt=0, le=30)
     bootstrap_translation_m: float = Field(0.02, ge=0, le=0.1)
     bootstrap_retakes: int = Field(2, ge=0, le=10)

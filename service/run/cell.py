@@ -136,14 +136,14 @@ def planning_intrinsics_sigma(
     - ``solve.refine_intrinsics: true``: refined jointly, held by the
       solver's prior (:func:`solver.refine.intrinsics_prior_sigma`);
     - ``false``: fixed, None (the plan of X and Y alone);
-    - ``auto``: refined when the data show the given ones do not fit, which
-      only views reaching the image borders can show. They are planned as
-      refined (the solver's prior) unless they are *well known*: every
-      parameter's 1-sigma is given in ``camera.intrinsics_sigma`` and the
-      predicted 1-sigma of the image corners from them
-      (:func:`planner.visibility.corner_sigma_px`, corners inset by the
-      margin) is at most the planner's corner noise ``pixel_noise_px``, so
-      the model error is below what a view can see.
+    - ``auto``: the given intrinsics are trusted (None) unless they come with a
+      *large uncertainty*: every parameter's 1-sigma is given in
+      ``camera.intrinsics_sigma`` (the intrinsics step reports them) and the
+      1-sigma of the image corners predicted from them
+      (:func:`planner.visibility.corner_sigma_px`, corners inset by the margin)
+      exceeds the planner's corner noise ``pixel_noise_px``: a view near the
+      borders could then see the model error, and they are planned as refined,
+      held by those 1-sigmas.
     """
     from planner.visibility import corner_sigma_px, intrinsics_names
     from solver.refine import intrinsics_prior_sigma
@@ -152,14 +152,16 @@ def planning_intrinsics_sigma(
     if refine is False:
         return None
     intr = intrinsics_of(config)
-    prior = intrinsics_prior_sigma(intr)
+    if refine is True:
+        return intrinsics_prior_sigma(intr)
     given = config.camera.intrinsics_sigma or {}
     names = intrinsics_names(intr)
-    if refine == "auto" and all(n in given for n in names):
-        sigma = np.array([given[n] for n in names], dtype=float)
-        if corner_sigma_px(intr, sigma, margin_px) <= pixel_noise_px:
-            return None
-    return prior
+    if not all(n in given for n in names):
+        return None
+    sigma = np.array([given[n] for n in names], dtype=float)
+    if corner_sigma_px(intr, sigma, margin_px) <= pixel_noise_px:
+        return None
+    return sigma
 
 
 def tool_body_sizes(config: CellConfig) -> ToolBodySizes:

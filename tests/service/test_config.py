@@ -190,13 +190,16 @@ def test_the_plan_takes_the_intrinsics_as_known_when_the_solve_keeps_them_fixed(
     assert _planning_sigma(False)[1] is None
 
 
-@pytest.mark.parametrize("refine", [True, "auto"])
-def test_the_plan_takes_the_intrinsics_as_refined_with_the_solvers_prior(refine):
+def test_refining_plans_the_intrinsics_as_refined_with_the_solvers_prior():
     from service.run.cell import intrinsics_of
     from solver.refine import intrinsics_prior_sigma
 
-    cfg, sigma = _planning_sigma(refine)
+    cfg, sigma = _planning_sigma(True)
     np.testing.assert_array_equal(sigma, intrinsics_prior_sigma(intrinsics_of(cfg)))
+
+
+def test_auto_plans_intrinsics_given_without_an_uncertainty_as_known():
+    assert _planning_sigma("auto")[1] is None
 
 
 def test_auto_plans_well_known_intrinsics_as_known():
@@ -205,7 +208,9 @@ def test_auto_plans_well_known_intrinsics_as_known():
 
 def test_auto_plans_intrinsics_as_refined_when_the_corners_are_less_certain_than_a_corner():
     # cx, cy known to 0.5 px: the image corners are off by more than the 0.2 px corner noise
-    assert _planning_sigma("auto", {**WELL_KNOWN, "cx": 0.5, "cy": 0.5})[1] is not None
+    given = {**WELL_KNOWN, "cx": 0.5, "cy": 0.5}
+    sigma = _planning_sigma("auto", given)[1]
+    assert sigma is not None and sigma[2] == 0.5 and sigma[3] == 0.5
 
 
 def test_refining_plans_the_intrinsics_as_refined_however_well_known():

@@ -320,7 +320,7 @@ def test_a_value_outside_a_union_is_named_by_its_key_with_every_alternative():
 
 
 def test_an_image_that_cannot_hold_a_400_px_target_names_plan_min_target_px():
-    d = _sim(camera__width=512, camera__height=384,
+    d = _sim(plan__min_target_px=400.0, camera__width=512, camera__height=384,
              camera__K=[[700.0, 0.0, 256.0], [0.0, 700.0, 192.0], [0.0, 0.0, 1.0]])
     assert _error(d).startswith(
         "cell.yaml: plan.min_target_px: 400 px is more than any view of the target can be: a "
@@ -328,7 +328,7 @@ def test_an_image_that_cannot_hold_a_400_px_target_names_plan_min_target_px():
 
 
 def test_a_target_too_small_at_the_near_end_of_the_band_names_plan_min_target_px():
-    d = _sim(plan__distance_band_m=[1.5, 2.0])
+    d = _sim(plan__min_target_px=400.0, plan__distance_band_m=[1.5, 2.0])
     assert _error(d).startswith(
         "cell.yaml: plan.min_target_px: 400 px is more than the target is even at the near end "
         "of the distance band (1.5 m: 206 px)")
