@@ -49,10 +49,13 @@ def start_run(server: LiveServer, **body) -> str:
     return r.json()["id"]
 
 
-def iter_sse(url: str, timeout_s: float = RUN_TIMEOUT_S):
-    """Yield ``(kind, data)`` of an event stream as they come, until it closes."""
+def iter_sse(url: str, timeout_s: float = RUN_TIMEOUT_S, headers: dict | None = None):
+    """Yield ``(kind, data)`` of an event stream as they come, until it closes
+    (``headers``: :data:`AUTH` unless given)."""
     kind = None
-    with httpx.stream("GET", url, headers=AUTH, timeout=httpx.Timeout(10.0, read=timeout_s)) as r:
+    headers = AUTH if headers is None else headers
+    with httpx.stream("GET", url, headers=headers,
+                      timeout=httpx.Timeout(10.0, read=timeout_s)) as r:
         assert r.status_code == 200, r.status_code
         for line in r.iter_lines():
             if line.startswith("event: "):
@@ -61,10 +64,11 @@ def iter_sse(url: str, timeout_s: float = RUN_TIMEOUT_S):
                 yield kind, json.loads(line.removeprefix("data: "))
 
 
-def sse_until(url: str, until=None, timeout_s: float = RUN_TIMEOUT_S) -> list[tuple[str, dict]]:
+def sse_until(url: str, until=None, timeout_s: float = RUN_TIMEOUT_S,
+              headers: dict | None = None) -> list[tuple[str, dict]]:
     """The events of a stream up to its ``end`` (or the first for which ``until`` is true)."""
     events = []
-    for kind, data in iter_sse(url, timeout_s):
+    for kind, data in iter_sse(url, timeout_s, headers):
         events.append((kind, data))
         if kind == "end" or (until and until(kind, data)):
             break
@@ -73,10 +77,12 @@ def sse_until(url: str, until=None, timeout_s: float = RUN_TIMEOUT_S) -> list[tu
 
 def wait_state(server: LiveServer, job_id: str, states: tuple[str, ...],
                timeout_s: float = RUN_TIMEOUT_S) -> dict:
+    """The job's record once it is in one of ``states`` (read with the server's token)."""
     deadline = time.monotonic() + timeout_s
     job: dict = {}
+    auth = server.auth
     while time.monotonic() < deadline:
-        job = httpx.get(f"{server.url}/calibrations/{job_id}", headers=AUTH, timeout=30).json()
+        job = httpx.get(f"{server.url}/calibrations/{job_id}", headers=auth, timeout=30).json()
         if job["state"] in states:
             return job
         time.sleep(0.2)

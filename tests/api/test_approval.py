@@ -21,6 +21,7 @@ import yaml
 from service.log.logreader import read_run
 from tests.service.sim_fixtures import free_loopback_host
 
+from . import lifecycle_fixtures
 from .server_fixtures import LiveServer, sim_doc
 
 pytestmark = pytest.mark.slow
@@ -46,13 +47,7 @@ def start_server(cell: Path) -> LiveServer:
 
 
 def wait_state(server: LiveServer, job_id: str, states: tuple[str, ...]) -> dict:
-    deadline = time.monotonic() + WAIT_S
-    while time.monotonic() < deadline:
-        job = httpx.get(f"{server.url}/calibrations/{job_id}", headers=AUTH).json()
-        if job["state"] in states:
-            return job
-        time.sleep(0.2)
-    raise AssertionError(f"job {job_id} not in {states}: {job}")
+    return lifecycle_fixtures.wait_state(server, job_id, states, timeout_s=WAIT_S)
 
 
 def start_confirmed(server: LiveServer) -> str:

@@ -4,8 +4,6 @@ address of its own, so these tests can run beside another sim run)."""
 
 from __future__ import annotations
 
-import json
-import time
 from pathlib import Path
 
 import httpx
@@ -18,6 +16,7 @@ from service.config import parse_config
 from solver.transforms import transform_error
 from tests.service.sim_fixtures import free_loopback_host
 
+from .lifecycle_fixtures import sse_until, wait_state
 from .server_fixtures import LiveServer, sim_doc
 
 pytestmark = pytest.mark.slow
@@ -60,30 +59,8 @@ def server(cell_yaml):
 
 
 def sse_events(url: str, until=None, timeout_s: float = RUN_TIMEOUT_S) -> list[tuple[str, dict]]:
-    """Read an event stream until its ``end`` event (or ``until(kind, data)`` is true)."""
-    events, kind = [], None
-    with httpx.stream("GET", url, timeout=httpx.Timeout(10.0, read=timeout_s)) as r:
-        assert r.status_code == 200
-        for line in r.iter_lines():
-            if line.startswith("event: "):
-                kind = line.removeprefix("event: ")
-            elif line.startswith("data: ") and kind:
-                data = json.loads(line.removeprefix("data: "))
-                events.append((kind, data))
-                if kind == "end" or (until and until(kind, data)):
-                    break
-    return events
-
-
-def wait_state(server: LiveServer, job_id: str, states: tuple[str, ...],
-               timeout_s: float = RUN_TIMEOUT_S) -> dict:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        job = httpx.get(f"{server.url}/calibrations/{job_id}", headers=server.auth).json()
-        if job["state"] in states:
-            return job
-        time.sleep(0.2)
-    raise AssertionError(f"job {job_id} not in {states} after {timeout_s} s: {job}")
+    """An event stream up to its ``end`` (or ``until``), read without a token."""
+    return sse_until(url, until, timeout_s, headers={})
 
 
 def first_pose(kind: str, data: dict) -> bool:
