@@ -21,15 +21,29 @@ def _floats(a) -> list[float]:
     return [float(v) for v in np.ravel(a)]
 
 
-def config_camera_block(intrinsics: Intrinsics, base: dict | None = None) -> dict:
-    """The ``camera:`` block with the fitted ``K`` and ``dist`` (other keys from ``base``)."""
-    block = {k: v for k, v in (base or {}).items() if k not in ("intrinsics_file",)}
+def config_camera_block(intrinsics: Intrinsics, base: dict | None = None,
+                        sigma: dict[str, float] | None = None,
+                        fixed: tuple[str, ...] = ()) -> dict:
+    """The ``camera:`` block with the fitted ``K`` and ``dist`` (other keys from ``base``).
+
+    With ``sigma`` (the fit's 1-sigma by parameter name) it also carries
+    ``intrinsics_sigma``, the coefficients held at zero (``fixed``) at 0: the
+    planner then knows how well the intrinsics are known
+    (``service.run.cell.planning_intrinsics_sigma``).
+    """
+    block = {k: v for k, v in (base or {}).items()
+             if k not in ("intrinsics_file", "intrinsics_sigma")}
     block.update({
         "width": int(intrinsics.width), "height": int(intrinsics.height),
         "K": [[round(float(v), 6) for v in row] for row in np.asarray(intrinsics.K)],
         "dist": [round(float(v), 9) for v in np.ravel(intrinsics.dist)],
         "distortion_model": intrinsics.model,
     })
+    if sigma:
+        block["intrinsics_sigma"] = {
+            **{name: float(f"{v:.3g}") for name, v in sigma.items()},
+            **{name: 0.0 for name in fixed},
+        }
     return {"camera": block}
 
 

@@ -269,7 +269,8 @@ def write_intrinsics_files(outcome: IntrinsicsOutcome, out_dir: str | Path,
     write_opencv_yaml(paths["opencv_yaml"], report.intrinsics, report.rms_px)
     base = config.camera.model_dump(exclude_unset=True, exclude_none=True)
     paths["config_camera_block"].write_text(
-        yaml.safe_dump(config_camera_block(report.intrinsics, base), sort_keys=False,
+        yaml.safe_dump(config_camera_block(report.intrinsics, base, report.sigma,
+                                           tuple(report.fixed)), sort_keys=False,
                        default_flow_style=None))
     write_coverage_png(paths["coverage_png"], report,
                        [d.corners_px for d in outcome.detections if d is not None])
