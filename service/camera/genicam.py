@@ -15,14 +15,35 @@ device (a cable pull, a power cycle, a camera that stopped answering) before
 it triggers again. Frames carry the host receive time (``t_ns``, Aravis'
 system timestamp, ``time.time_ns`` clock) and the device's own timestamp
 (``device_t_ns``, the camera's clock in ns) and frame id.
+
+A grab waits at most ``timeout_s + GRAB_GRACE_S`` (0.5 s) for a camera that
+does not answer, then raises; a grab that reopened the device counts from the
+moment the reopened camera answered (a camera that is back gets its whole
+frame timeout, one that is gone never answers). Aravis 0.8 tries every GVCP
+register access 5 times with a 500 ms timeout each
+(``ARV_GV_DEVICE_GVCP_N_RETRIES_DEFAULT``, ``..._TIMEOUT_MS_DEFAULT``; its
+API sets neither), so against a camera that no longer answers the software
+trigger blocks 2.5 s, closing the connection about 12 s (the stream
+channel's port, AcquisitionStop, giving up control, each behind the
+heartbeat's own failing reads) and reopening 2.5 s more. Every Aravis call of
+a camera therefore runs on its own thread, in order; a grab waits for it only
+up to its limit, and closing a failed connection runs there after the grab
+has raised (the next grab waits for it up to its own limit, then says so). A
+GigE Vision camera that restarted between grabs is reopened before the
+trigger: Aravis' heartbeat (a read every second) has then found that it no
+longer grants this connection control.
 """
 
 from __future__ import annotations
 
 import contextlib
 import ipaddress
+import queue
 import threading
 import time
+from collections.abc import Callable
+from concurrent.futures import Future
+from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -34,6 +55,10 @@ from solver.problem import Intrinsics
 
 N_BUFFERS = 4
 TRIGGER_MODES = ("software", "off")
+# A grab waits for a camera that does not answer at most its frame timeout
+# plus this [s]: room for the software trigger's GVCP round trip (a few ms on a
+# working link; one lost packet costs Aravis a 500 ms retry).
+GRAB_GRACE_S = 0.5
 
 # GenICam's Bayer names give the top-left 2x2 cell; OpenCV names the one at
 # (1, 1), so GenICam BayerRG is OpenCV's BayerBG.
@@ -199,6 +224,69 @@ def to_image(data: bytes, width: int, height: int, pixel_format: str) -> np.ndar
     )
 
 
+class _NoFrameError(CameraError):
+    """No frame arrived within the frame timeout."""
+
+
+class _NoAnswerError(CameraError):
+    """The Aravis thread did not finish a job within the caller's limit."""
+
+
+class _RetryableError(CameraError):
+    """Aravis failed while grabbing: a reopened device may succeed."""
+
+
+class _AravisThread:
+    """The one thread that makes a camera's Aravis calls, one job at a time.
+
+    A job is submitted with :meth:`submit` and its caller waits for the
+    :class:`~concurrent.futures.Future` only as long as it chooses: a job
+    stuck in Aravis' GVCP retries finishes here, later, while the caller has
+    already raised. Jobs run in the order submitted, so a failed connection is
+    always closed before the next one is opened. A job's exception reaches the
+    caller as a :class:`CameraError` without its traceback, so no Aravis
+    object is ever released (and its GVCP clean-up run) on the caller's
+    thread.
+
+    Parameters
+    ----------
+    name : the thread's name.
+    """
+
+    def __init__(self, name: str):
+        self.doing = "idle"  # what the running job is doing, for error messages
+        self._jobs: queue.SimpleQueue[tuple[Future, Callable[[], Any]] | None] = (
+            queue.SimpleQueue())
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def submit(self, job: Callable[[], Any]) -> Future:
+        """Queue ``job``; its result or :class:`CameraError` arrives in the future."""
+        future: Future = Future()
+        self._jobs.put((future, job))
+        return future
+
+    def stop(self) -> None:
+        """End the thread once the jobs already queued have run."""
+        self._jobs.put(None)
+
+    def _run(self) -> None:
+        while (item := self._jobs.get()) is not None:
+            future, job = item
+            if not future.set_running_or_notify_cancel():
+                continue  # its caller gave up before it started
+            try:
+                result = job()
+            except CameraError as e:
+                future.set_exception(type(e)(str(e)))
+            except Exception as e:
+                future.set_exception(CameraError(_error_text(e)))
+            else:
+                future.set_result(result)
+            finally:
+                self.doing = "idle"
+
+
 class GenICamCamera(Camera):
     """A GenICam camera through Aravis (see the module doc).
 
@@ -213,7 +301,8 @@ class GenICamCamera(Camera):
     trigger : ``"software"``: one exposure per :meth:`grab`, started by a
         software trigger; ``"off"``: free running, frames received before the
         call are dropped.
-    timeout_s : longest wait for a frame after the trigger [s].
+    timeout_s : longest wait for a frame after the trigger [s]; a grab waits
+        at most ``timeout_s + GRAB_GRACE_S`` for a camera that does not answer.
     """
 
     def __init__(
@@ -242,15 +331,65 @@ class GenICamCamera(Camera):
         self.timeout_s = float(timeout_s)
         self.reconnects = 0
         self._lock = threading.Lock()
+        # touched only on the Aravis thread:
         self._cam: Any = None
         self._stream: Any = None
+        self._format = ""
+        self._failed: list[tuple[Any, Any]] = []  # connections to close, oldest first
+        self._opened_once = False
+        self._answered_at = -float("inf")  # time.monotonic() of the last (re)open [s]
         self._index = 0
         self._closed = False
-        self._open()
+        self._aravis_thread = _AravisThread(f"aravis {self.device}")
+        try:
+            # Not bounded here: an unreachable camera fails in Aravis' own GVCP
+            # retries (about 2.5 s), a configuration error at once.
+            self._aravis_thread.submit(self._open).result()
+        except CameraError:
+            self._aravis_thread.stop()
+            raise
 
-    # ----------------------------------------------------------------- set-up
+    @property
+    def grab_limit_s(self) -> float:
+        """The longest a :meth:`grab` waits for a camera that does not answer [s]."""
+        return self.timeout_s + GRAB_GRACE_S
+
+    def _call(self, job: Callable[[], Any], t_call: float, abandoned: threading.Event,
+              what: str) -> Any:
+        """``job``'s result on the Aravis thread, or :class:`CameraError` when the
+        camera has not answered for :attr:`grab_limit_s`.
+
+        The limit runs from ``t_call``, or from the moment a device reopened
+        by this call answered (a camera that is back gets a whole limit for
+        its frame); a camera that is gone never gets that far.
+
+        Parameters
+        ----------
+        job : the Aravis calls to make.
+        t_call : ``time.monotonic()`` when the caller's call started [s].
+        abandoned : set when the caller stops waiting, for the job to see.
+        what : what is asked, for the error message (``"a frame"``).
+        """
+        future = self._aravis_thread.submit(job)
+        while True:
+            deadline = max(t_call, self._answered_at) + self.grab_limit_s
+            try:
+                return future.result(timeout=max(0.0, deadline - time.monotonic()))
+            except FutureTimeout:
+                if max(t_call, self._answered_at) + self.grab_limit_s > time.monotonic():
+                    continue  # a reopened device answered meanwhile
+            abandoned.set()
+            future.cancel()
+            raise _NoAnswerError(
+                f"{self.name} did not answer within {self.grab_limit_s:g} s (frame timeout "
+                f"{self.timeout_s:g} s + {GRAB_GRACE_S:g} s) when asked for {what}; the driver "
+                f"was {self._aravis_thread.doing}: check the camera's cable, power and network"
+            ) from None
+
+    # -------------------------------------------- set-up (on the Aravis thread)
     def _open(self) -> None:
         Aravis = self._aravis
+        self._aravis_thread.doing = "opening the camera"
         target = resolve_device(self.device)
         try:
             cam = Aravis.Camera.new(target)
@@ -268,13 +407,18 @@ class GenICamCamera(Camera):
             for _ in range(N_BUFFERS):
                 stream.push_buffer(Aravis.Buffer.new_allocate(payload))
             cam.start_acquisition()
+            pixel_format = str(cam.get_pixel_format_as_string())
         except CameraError:
             raise
         except Exception as e:
             raise CameraError(f"{self.name} refused its settings: {_error_text(e)}") from None
-        self._cam, self._stream = cam, stream
+        self._cam, self._stream, self._format = cam, stream, pixel_format
         self.model = str(cam.get_model_name() or "")
         self.serial = str(cam.get_device_serial_number() or "")
+        if self._opened_once:
+            self.reconnects += 1
+        self._opened_once = True
+        self._answered_at = time.monotonic()
 
     def _configure(self, cam: Any) -> None:
         modes = camera_modes(cam)
@@ -327,24 +471,80 @@ class GenICamCamera(Camera):
             cam.clear_triggers()
             cam.set_acquisition_mode(self._aravis.AcquisitionMode.CONTINUOUS)
 
-    def _release(self) -> None:
-        cam, self._cam, self._stream = self._cam, None, None
-        if cam is not None:
+    def _fail(self) -> None:
+        """Set the open connection aside to be closed (next on the Aravis thread).
+
+        Closing a GigE Vision connection to a camera that no longer answers
+        takes Aravis about 12 s (AcquisitionStop, the stream channel's port and
+        the control channel are GVCP writes of 5 tries × 500 ms each, behind
+        the heartbeat's own failing reads); that runs as its own job, after the
+        caller has its error.
+        """
+        if self._cam is not None:
+            self._failed.append((self._cam, self._stream))
+            self._cam = self._stream = None
+            self._aravis_thread.submit(self._close_failed)
+
+    def _close_failed(self) -> None:
+        """Close every connection set aside, oldest first (drops the last references)."""
+        while self._failed:
+            self._aravis_thread.doing = "closing the connection that failed"
+            cam, stream = self._failed.pop(0)
+            del stream  # ArvGvStream finalize: stops its thread, a GVCP write
             with contextlib.suppress(Exception):
                 cam.stop_acquisition()
+            del cam  # ArvGvDevice finalize: joins the heartbeat, gives up control
+
+    def _in_control(self) -> bool:
+        """False when Aravis' heartbeat found that a GigE Vision camera no longer
+        grants this connection control (it restarted, or a heartbeat timeout
+        passed): its commands would be ignored. No GVCP traffic (a flag)."""
+        device = self._cam.get_device()
+        return not isinstance(device, self._aravis.GvDevice) or bool(device.is_controller())
+
+    def _connected(self) -> None:
+        """Close what failed, then open the camera again if it is not open."""
+        self._close_failed()
+        if self._cam is not None and not self._in_control():
+            self._fail()
+            self._close_failed()
+        if self._cam is None:
+            self._open()
 
     def modes(self) -> CameraModes:
-        """What the open device offers and is set to (see :class:`CameraModes`)."""
-        with self._lock:
+        """What the open device offers and is set to (see :class:`CameraModes`).
+
+        Raises :class:`CameraError` when the device is disconnected or does
+        not answer within :attr:`grab_limit_s`.
+        """
+
+        def job() -> CameraModes:
+            self._close_failed()
             if self._cam is None:
                 raise CameraError(f"{self.name} is disconnected")
+            self._aravis_thread.doing = "reading its modes"
             return camera_modes(self._cam)
 
+        with self._lock:
+            if self._closed:
+                raise CameraError(f"{self.name} is closed")
+            return self._call(job, time.monotonic(), threading.Event(), "its modes")
+
     def reconnect(self) -> None:
-        """Close the device and open it again with the same settings."""
-        self._release()
-        self._open()
-        self.reconnects += 1
+        """Close the device and open it again with the same settings.
+
+        Not bounded by :attr:`grab_limit_s`: it waits for Aravis to close and
+        open the connection, about 15 s when the camera does not answer.
+        """
+
+        def job() -> None:
+            self._fail()
+            self._connected()
+
+        with self._lock:
+            if self._closed:
+                raise CameraError(f"{self.name} is closed")
+            self._aravis_thread.submit(job).result()
 
     # ------------------------------------------------------------------ frames
     def _drain(self) -> None:
@@ -356,7 +556,8 @@ class GenICamCamera(Camera):
             self._stream.push_buffer(buf)
 
     def _pop(self, t_start_ns: int) -> Any:
-        """The first complete buffer received after ``t_start_ns``, or None."""
+        """The first complete buffer received after ``t_start_ns``, or None
+        after ``timeout_s``."""
         deadline = time.monotonic() + self.timeout_s
         success = self._aravis.BufferStatus.SUCCESS
         while True:
@@ -372,54 +573,85 @@ class GenICamCamera(Camera):
                 return buf
             self._stream.push_buffer(buf)
 
+    def _grab_once(self, abandoned: threading.Event) -> Frame:
+        """On the Aravis thread: (re)open if needed, trigger, wait for the frame.
+
+        Raises :class:`_NoFrameError` when the frame does not come within
+        ``timeout_s`` of the trigger and :class:`_RetryableError` when Aravis
+        fails; either way the connection is set aside to be closed and the
+        next attempt reopens the device. So is it when the trigger was
+        acknowledged only after the caller gave up (``abandoned``): the frame
+        it exposes must not reach a later grab. A reopen that finished after
+        the caller gave up is kept, untriggered, for the next grab.
+        """
+        if self._closed:
+            raise CameraError(f"{self.name} is closed")
+        try:
+            self._connected()
+        except CameraError as e:
+            raise CameraError(f"reopening failed: {e}") from None
+        if abandoned.is_set():
+            raise CameraError("the grab gave up before the trigger")
+        t_start_ns = time.time_ns()
+        try:
+            self._aravis_thread.doing = "sending the software trigger"
+            self._drain()
+            if self.trigger == "software":
+                self._cam.software_trigger()
+            if abandoned.is_set():
+                self._fail()
+                raise CameraError("the grab gave up during the trigger")
+            self._aravis_thread.doing = "waiting for the frame"
+            buf = self._pop(t_start_ns)
+        except CameraError:
+            raise
+        except Exception as e:
+            self._fail()
+            raise _RetryableError(
+                f"{self.name} failed while grabbing ({_error_text(e)})") from None
+        if buf is None:
+            self._fail()
+            raise _NoFrameError(
+                f"{self.name} did not deliver a frame within {self.timeout_s:g} s of the "
+                "trigger (cable, power, network or trigger settings)"
+            )
+        try:
+            return self._frame(buf)
+        finally:
+            self._stream.push_buffer(buf)
+
     def grab(self) -> Frame:
         """A frame exposed after this call started (raises :class:`CameraError`).
 
-        A failed or timed-out grab closes the device, opens it again and
-        grabs once more before it gives up (a camera that came back after a
-        cable pull or power cycle); a camera that is still gone raises.
+        Waits at most :attr:`grab_limit_s` (``timeout_s + GRAB_GRACE_S``) for
+        a camera that does not answer, whatever it or the network does; when
+        the grab reopened the device, that limit runs from the moment the
+        reopened camera answered. A failed grab sets the connection aside; the
+        next grab reopens the device (a camera back after a cable pull or
+        power cycle). An Aravis error that comes early (a camera that
+        restarted and refuses the old connection's commands) is retried once
+        with a reopened device.
         """
         with self._lock:
             if self._closed:
                 raise CameraError(f"{self.name} is closed")
+            t_call = time.monotonic()
+            abandoned = threading.Event()
             failure = ""
             for _ in range(2):
-                if self._cam is None:
-                    try:
-                        self.reconnect()
-                    except CameraError as e:
-                        raise CameraError(
-                            f"{failure + '; ' if failure else ''}reopening failed: {e}; it is "
-                            "tried again at the next grab"
-                        ) from None
-                t_start_ns = time.time_ns()
                 try:
-                    self._drain()
-                    if self.trigger == "software":
-                        self._cam.software_trigger()
-                    buf = self._pop(t_start_ns)
-                except Exception as e:
-                    self._release()
-                    failure = f"{self.name} failed while grabbing ({_error_text(e)})"
-                    continue
-                if buf is None:
-                    self._release()
-                    failure = (
-                        f"{self.name} did not deliver a frame within {self.timeout_s} s (cable, "
-                        "power, network or trigger settings)"
-                    )
-                    continue
-                try:
-                    return self._frame(buf)
-                finally:
-                    if self._stream is not None:
-                        self._stream.push_buffer(buf)
+                    return self._call(lambda: self._grab_once(abandoned), t_call, abandoned,
+                                      "a frame")
+                except _RetryableError as e:
+                    failure = f"{failure + '; ' if failure else ''}{e}"
+                except CameraError as e:
+                    failure = f"{failure + '; ' if failure else ''}{e}"
+                    break
             raise CameraError(f"{failure}; it is tried again at the next grab")
 
     def _frame(self, buf: Any) -> Frame:
         w, h = int(buf.get_image_width()), int(buf.get_image_height())
-        name = str(self._cam.get_pixel_format_as_string())
-        image = to_image(buf.get_data(), w, h, name)
+        image = to_image(buf.get_data(), w, h, self._format)
         if (w, h) != (self.width, self.height):
             raise CameraError(
                 f"{self.name} delivered {w}x{h} frames but camera.width/height ask for "
@@ -433,9 +665,24 @@ class GenICamCamera(Camera):
         return frame
 
     def close(self) -> None:
+        """Close the device; waits at most :attr:`grab_limit_s` [s].
+
+        A camera that does not answer is closed in the background (Aravis
+        takes about 12 s); calling close again does nothing.
+        """
         with self._lock:
+            if self._closed:
+                return
             self._closed = True
-            self._release()
+
+            def job() -> None:
+                self._fail()
+                self._close_failed()
+
+            future = self._aravis_thread.submit(job)
+            self._aravis_thread.stop()
+            with contextlib.suppress(FutureTimeout, CameraError):
+                future.result(timeout=self.grab_limit_s)
 
 
 def open_genicam(config: Any, intrinsics: Intrinsics | None) -> GenICamCamera:

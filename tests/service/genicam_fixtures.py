@@ -40,6 +40,17 @@ def aravis():
     return Aravis
 
 
+def _all_threads_stopped(pid: int) -> bool:
+    """Whether every thread of process ``pid`` is in state T (stopped), from /proc."""
+    states = []
+    for stat in Path(f"/proc/{pid}/task").glob("*/stat"):
+        try:
+            states.append(stat.read_text().rsplit(")", 1)[1].split()[0])
+        except (OSError, IndexError):
+            continue  # a thread that just ended
+    return bool(states) and all(state in ("T", "t") for state in states)
+
+
 @dataclass
 class FakeGigECamera:
     """A running fake camera process; ``serial`` is random per session."""
@@ -76,8 +87,18 @@ class FakeGigECamera:
             time.sleep(0.2)
 
     def pause(self) -> None:
-        """SIGSTOP: the camera stops answering, as after a cable pull."""
+        """SIGSTOP: the camera stops answering, as after a cable pull.
+
+        Returns once every thread of the process is stopped: the signal is
+        delivered asynchronously, and a thread still running could answer one
+        more trigger.
+        """
         os.kill(self.process.pid, signal.SIGSTOP)
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while not _all_threads_stopped(self.process.pid):
+            if time.monotonic() > deadline:
+                raise RuntimeError("the fake camera did not stop on SIGSTOP within 20 s")
+            time.sleep(0.001)
 
     def resume(self) -> None:
         os.kill(self.process.pid, signal.SIGCONT)

@@ -101,8 +101,8 @@ def test_a_stopped_camera_times_out_and_is_reconnected_when_it_answers_again(
         cam.grab()
         fake_gige_camera.pause()
         try:
-            with pytest.raises(CameraError, match="(did not deliver|failed while grabbing).*"
-                                                  "tried again at the next grab"):
+            with pytest.raises(CameraError, match="(did not deliver|did not answer|failed while "
+                                                  "grabbing).*tried again at the next grab"):
                 cam.grab()
         finally:
             fake_gige_camera.resume()
@@ -111,6 +111,43 @@ def test_a_stopped_camera_times_out_and_is_reconnected_when_it_answers_again(
         assert cam.reconnects >= 1
     finally:
         cam.close()
+
+
+# Aravis alone takes about 15 s to report a camera that stopped answering (GVCP
+# retries of 5 x 500 ms per register access while the connection is closed and
+# reopened); the driver promises timeout_s + GRAB_GRACE_S (0.5 s). The bound
+# checked here is generous (3 s on top of the frame timeout, for a loaded
+# machine) yet far below Aravis' retries: it catches a grab that waits for them.
+FRAME_TIMEOUT_S = 1.0
+FAILURE_BOUND_S = 3.0
+
+
+@pytest.mark.parametrize("how", ["pause", "stop"])
+def test_a_grab_fails_within_the_frame_timeout_after_the_camera_stops_answering(
+    fake_gige_camera, how,  # noqa: F811
+) -> None:
+    """SIGSTOP drops GVCP/GVSP packets silently, like a pulled cable; a
+    terminated process is a camera whose power was cut. Either way every grab
+    fails within the bound, naming the camera, also the one after, while
+    Aravis is still closing the connection that failed."""
+    cam = GenICamCamera(ADDRESS, W, H, timeout_s=FRAME_TIMEOUT_S)
+    try:
+        cam.grab()
+        getattr(fake_gige_camera, how)()
+        try:
+            for _ in range(2):
+                start = time.monotonic()
+                with pytest.raises(CameraError, match=f"GenICam camera '{ADDRESS}' .*"
+                                                      "tried again at the next grab"):
+                    cam.grab()
+                assert time.monotonic() - start < FRAME_TIMEOUT_S + FAILURE_BOUND_S
+        finally:
+            fake_gige_camera.resume() if how == "pause" else fake_gige_camera.start()
+        assert cam.grab().image.shape == (H, W)
+    finally:
+        start = time.monotonic()
+        cam.close()
+        assert time.monotonic() - start < FRAME_TIMEOUT_S + FAILURE_BOUND_S
 
 
 def test_a_restarted_camera_is_reconnected(fake_gige_camera) -> None:  # noqa: F811
@@ -122,6 +159,24 @@ def test_a_restarted_camera_is_reconnected(fake_gige_camera) -> None:  # noqa: F
             cam.grab()
         fake_gige_camera.start()
         assert cam.grab().image.shape == (H, W)
+    finally:
+        cam.close()
+
+
+def test_a_camera_restarted_between_grabs_is_reopened_by_the_next_grab(
+    fake_gige_camera,  # noqa: F811
+) -> None:
+    """Aravis' heartbeat (a GVCP read every second) sees that the restarted
+    camera no longer grants this connection control, so the grab reopens
+    before it triggers; triggering the old connection would get no frame."""
+    cam = GenICamCamera(ADDRESS, W, H, timeout_s=1.0)
+    try:
+        cam.grab()
+        fake_gige_camera.stop()
+        fake_gige_camera.start()
+        time.sleep(2.0)  # a heartbeat period (1 s), a GVCP retry (0.5 s) and some
+        assert cam.grab().image.shape == (H, W)
+        assert cam.reconnects == 1
     finally:
         cam.close()
 
