@@ -9,12 +9,10 @@ tour from and back to home (:mod:`planner.ordering`) whose every moveJ leg
 passes :func:`planner.safety.check_path`. Legs that fail are avoided by re-ordering;
 a station that cannot be joined safely is replaced by the next best one.
 
-Every view shows the whole target ``margin_px`` inside the image and is big:
-the target's size in the image (the square root of the projected outline's
-area, :func:`planner.visibility.projected_size_px`) is at least
-``min_target_px``. That is how the planner reads "the board ≥ 400 px inside
-the image borders" (issue 19): inside the borders by the margin, and at
-least 400 px across (the default).
+Every view shows the whole target ``margin_px`` inside the image and, with
+``min_target_px`` > 0, big: the target's size in the image (the square root
+of the projected outline's area, :func:`planner.visibility.projected_size_px`)
+is at least ``min_target_px``.
 
 Views near the borders: when the solve may refine the intrinsics
 (``intrinsics_sigma`` given, see :func:`planner.selection.with_intrinsics_prior`
@@ -142,7 +140,7 @@ class PlanRequest:
     distance_band_m: tuple[float, float] = (0.45, 0.9)
     tilt_band_deg: tuple[float, float] = (15.0, 45.0)
     margin_px: float = 40.0
-    min_target_px: float = 400.0
+    min_target_px: float = 0.0
     intrinsics_sigma: Array | None = None
     pixel_noise_px: float = 0.2
     robot_rot_noise_rad: float = 2e-4

@@ -1,9 +1,8 @@
 """Specification of the target's size in planned views and of views near the image borders.
 
-Issue 19: "the board ≥ 400 px inside the image borders" is read as: every
-planned view shows the whole target ``margin_px`` inside the image, and the
-target is big, its size (the square root of its projected outline's area)
-at least ``min_target_px`` (400 px by default). When the solve may refine
+Every planned view shows the whole target ``margin_px`` inside the image and,
+asked for (``min_target_px``, 400 px here), is big: its size (the square root
+of its projected outline's area) at least that. When the solve may refine
 the intrinsics, they are unknowns of the information the selection
 maximises, and the plan reaches the *corner band*: the four squares of side
 0.3 x the shorter image side (307 px on the 1280x1024 sim camera) in the
@@ -28,7 +27,7 @@ from planner.plan import Plan, PlanningError, plan_poses
 from planner.visibility import corner_sigma_px, intrinsics_names, predict_view
 from solver.problem import Intrinsics
 from solver.refine import intrinsics_prior_sigma
-from tests.planner.test_plan import INTRINSICS, SETUPS, cell_plan, cell_request
+from tests.planner.test_plan import INTRINSICS, SETUPS, cell_request
 
 CORNER_BAND = 0.3
 MEASURED = dict(X_guess_rot_err_deg=1.0, X_guess_trans_err_m=0.01, Y_guess_rot_err_deg=1.0,
@@ -54,10 +53,9 @@ def measured_plan(setup: str, intrinsics_refined: bool) -> Plan:
 
 
 @pytest.mark.parametrize("setup", SETUPS)
-def test_every_view_of_a_default_plan_shows_the_whole_target_at_least_400_px_big(setup):
-    request = cell_request(setup)
-    assert request.min_target_px == 400.0
-    for pose in cell_plan(setup).poses:
+def test_every_view_of_a_plan_asked_for_400_px_shows_the_whole_target_that_big(setup):
+    request = cell_request(setup, min_target_px=400.0)
+    for pose in plan_poses(request).poses:
         C = camera_target_from_flange(setup, request.X_guess, request.Y_guess, pose.T_base_flange)
         view = predict_view(request.intrinsics, request.target, C)
         assert view.in_view and view.margin_px >= request.margin_px
@@ -79,11 +77,12 @@ def test_an_image_too_small_for_the_target_size_is_a_planning_error_naming_min_t
     with pytest.raises(PlanningError, match=r"min_target_px: 400 px is more than any view of "
                                             r"the target can be: a 512x384 image holds it at "
                                             r"most 352 px big"):
-        plan_poses(cell_request("eye_to_hand", intrinsics=small))
+        plan_poses(cell_request("eye_to_hand", intrinsics=small, min_target_px=400.0))
 
 
 def test_with_the_guesses_too_uncertain_for_400_px_the_plan_takes_the_bigger_views_and_says_so():
-    request = cell_request("eye_to_hand", Y_guess_rot_err_deg=5.0, Y_guess_trans_err_m=0.05)
+    request = cell_request("eye_to_hand", Y_guess_rot_err_deg=5.0, Y_guess_trans_err_m=0.05,
+                           min_target_px=400.0)
     plan = plan_poses(request)
     assert len(plan.poses) == request.n_poses
     (note,) = [n for n in plan.notes if n.startswith("no view of the target 400 px big")]

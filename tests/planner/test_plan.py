@@ -191,12 +191,9 @@ def test_reported_sigma_is_the_predicted_sigma_of_the_planned_stations(setup):
 
 @pytest.mark.parametrize("setup", SETUPS)
 def test_ten_planned_poses_beat_ten_random_feasible_ones_over_several_seeds(setup):
-    # the selection on the pool of any target size: with these guess errors (5 deg / 50 mm
-    # camera) the 400 px rule leaves only views of about 400 px in the middle of the image,
-    # near-copies of each other, of which any 20 carry about twice what 10 can
     for seed in range(3):
-        request = cell_request(setup, n_poses=10, seed=seed, min_target_px=0.0)
-        planned = plan_poses(request).predicted_sigma
+        request = cell_request(setup, n_poses=10, seed=seed)
+        planned = cell_plan(setup, n_poses=10, seed=seed).predicted_sigma
         pool = generate_candidates(request).T_base_flange
         rng = np.random.default_rng(100 + seed)
         random10 = [predicted_sigma(request, list(pool[rng.choice(len(pool), 10, False)]))
