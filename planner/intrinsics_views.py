@@ -39,6 +39,7 @@ import cv2
 import numpy as np
 
 from planner.visibility import predict_view
+from solver.intrinsics_report import coverage_grid
 from solver.problem import Intrinsics, TargetSpec
 from solver.targets import target_center, target_points
 from solver.transforms import Array, make_transform, matrix_to_rotvec, rotvec_to_matrix
@@ -205,11 +206,10 @@ def _predicted_sd(info: Array, E: Array, n_dist: int) -> Array:
 
 
 def _cells(corners: Array, intr: Intrinsics, shape: tuple[int, int]) -> set[tuple[int, int]]:
-    """The cells of a (rows, cols) grid over the image that hold a feature."""
-    rows, cols = shape
-    i = np.clip((corners[:, 1] / intr.height * rows).astype(int), 0, rows - 1)
-    j = np.clip((corners[:, 0] / intr.width * cols).astype(int), 0, cols - 1)
-    return set(zip(i.tolist(), j.tolist(), strict=True))
+    """The cells of a (rows, cols) grid over the image that hold a feature (the cells of
+    :func:`solver.intrinsics_report.coverage_grid`)."""
+    counts = coverage_grid([corners], intr.width, intr.height, shape)
+    return set(zip(*(ix.tolist() for ix in np.nonzero(counts)), strict=True))
 
 
 def select_views(
