@@ -6,6 +6,8 @@ from __future__ import annotations
 import threading
 from pathlib import Path
 
+import pytest
+
 from service.api.jobs import JobManager
 from service.api.priority import ThreadLauncher, lower_this_thread, thread_nice
 from service.api.store import Store
@@ -51,13 +53,8 @@ def test_a_launch_that_fails_raises_in_the_caller():
     t = threading.Thread(target=lambda: None)
     t.start()
     t.join()
-    launcher = ThreadLauncher()
-    try:
-        launcher.start(t)  # a thread can start only once
-    except RuntimeError as e:
-        assert "once" in str(e)
-    else:
-        raise AssertionError("starting a thread twice did not raise")
+    with pytest.raises(RuntimeError, match="once"):
+        ThreadLauncher().start(t)  # a thread can start only once
 
 
 def test_a_run_started_from_a_lowered_http_thread_runs_at_the_service_priority(tmp_path):
