@@ -14,7 +14,8 @@ load
     requests, the run time (as the server recorded it) of both, and the CPU time of the
     service, the simulated controller and the readers. All share this machine's cores;
     ``--reader-nice`` runs the readers lower, standing in for clients on other machines,
-    and ``--http-nice`` sets the service's ``api.http_nice``.
+    and ``--http-nice`` sets the service's ``api.http_nice``. Each run starts ``--settle-s``
+    after the last ended, on an idle service whose next run process has warmed up.
 disk full
     A run whose output area is a small tmpfs (as root; else a file size limit): how it ends,
     what the job says, and how much of its run log is readable.
@@ -73,7 +74,7 @@ def run_soak(tmp: Path, n_runs: int, body: dict, time_scale: float) -> None:
 
 
 def run_load(tmp: Path, n_readers: int, body: dict, time_scale: float, poll_s: float,
-             http_nice: int | None, reader_nice: int) -> None:
+             http_nice: int | None, reader_nice: int, settle_s: float) -> None:
     api = {} if http_nice is None else {"api": {"http_nice": http_nice}}
     server = LiveServer(write_cell_yaml(tmp / "load", time_scale=time_scale, **api)).start()
     try:
@@ -90,23 +91,26 @@ def run_load(tmp: Path, n_readers: int, body: dict, time_scale: float, poll_s: f
             harness = (h1.ru_utime + h1.ru_stime) - (h0.ru_utime + h0.ru_stime)
             return out, (s1.own - s0.own, s1.children - s0.children, harness)
 
+        time.sleep(settle_s)  # each run starts on an idle service, as an operator's click
         plain, cpu0 = measured(lambda: run_to_end(server, **body))
+        time.sleep(settle_s)
         watched, cpu1 = measured(lambda: watched_run(server, n_readers, poll_s=poll_s,
                                                           reader_nice=reader_nice, **body))
         t0, t1 = job_run_s(plain), job_run_s(watched.job)
         print(f"{'run':>10} {'state':>10} {'run_s':>7} {'readers':>8} {'requests':>9} "
-              f"{'errors':>7} {'cpu_service_s':>14} {'cpu_sim_s':>10} {'cpu_readers_s':>14}")
+              f"{'errors':>7} {'cpu_service_s':>14} {'cpu_children_s':>15} {'cpu_readers_s':>14}")
         for name, job, t, n, req, err, cpu in (
             ("unwatched", plain, t0, 0, 0, 0, cpu0),
             ("watched", watched.job, t1, n_readers, watched.requests, len(watched.errors), cpu1),
         ):
             print(f"{name:>10} {job['state']:>10} {t:>7.1f} {n:>8} {req:>9} {err:>7} "
-                  f"{cpu[0]:>14.1f} {cpu[1]:>10.1f} {cpu[2]:>14.1f}")
+                  f"{cpu[0]:>14.1f} {cpu[1]:>15.1f} {cpu[2]:>14.1f}")
         print(f"run time watched / unwatched: {t1 / t0:.2f}; streams that got `end`: "
               f"{sum(bool(e) for e in watched.ends)}/{len(watched.ends)}")
-        print("cpu_service_s: the service process (the run and the HTTP server); cpu_sim_s: the "
-              "simulated controller and ur_rtde's worker; cpu_readers_s: this process, whose "
-              "reader clients share the machine's cores with the service")
+        print("cpu_service_s: the service process (the HTTP server, the job records); "
+              "cpu_children_s: its children (the run process, the simulated controller, "
+              "ur_rtde's worker, the next run's process warming up); cpu_readers_s: this "
+              "process, whose reader clients share the machine's cores with the service")
         for e in watched.errors[:10]:
             print("  error:", e)
     finally:
@@ -146,6 +150,8 @@ def main() -> int:
                     help="api.http_nice for the load run (default: the config's)")
     ap.add_argument("--reader-nice", type=int, default=0,
                     help="run the reader clients this many nice steps lower (as if elsewhere)")
+    ap.add_argument("--settle-s", type=float, default=5.0,
+                    help="idle time before each load run [s]: the next run's process warms up")
     ap.add_argument("--disk-full", action="store_true", help="a run on a full output area")
     ap.add_argument("--disk-mib", type=float, default=3.0, help="size of that area [MiB]")
     ap.add_argument("--n-poses", type=int, default=None,
@@ -161,7 +167,7 @@ def main() -> int:
             run_soak(Path(tmp), args.soak, body, args.time_scale)
         if args.readers:
             run_load(Path(tmp), args.readers, body, args.time_scale, args.poll_s, args.http_nice,
-                     args.reader_nice)
+                     args.reader_nice, args.settle_s)
         if args.disk_full:
             run_disk_full(Path(tmp), args.disk_mib, body, args.time_scale)
     return 0

@@ -314,6 +314,11 @@ def use_registry(path: str | Path | None) -> ChildRegistry | None:
     return _registry
 
 
+def registry_in_use() -> Path | None:
+    """The file this process records its children in, or ``None``."""
+    return None if _registry is None else _registry.path
+
+
 def track(pid: int, role: str) -> None:
     """Record a child just started (no-op unless :func:`use_registry` was called)."""
     if _registry is not None:

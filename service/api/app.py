@@ -334,6 +334,8 @@ def create_app(
         yield
         scheduler.stop()
         await run_in_threadpool(jobs.shutdown)
+        if callable(getattr(runner, "close", None)):
+            await run_in_threadpool(runner.close)  # a run process kept warm
 
     app = FastAPI(
         title="handeye",
@@ -931,14 +933,18 @@ def serve(config_path: str, host: str = "127.0.0.1", port: int = 8000) -> int:
         print(f"handeye serve: {e}", file=sys.stderr)
         return 2
     install_log_redaction()
+    _end_stale_children(config)
+    from service.run.isolated import ProcessRunner
+
+    runner = ProcessRunner()  # here, before the HTTP threads lower their priority
     try:
-        app = create_app(config, text, bind_host=host)
+        app = create_app(config, text, bind_host=host, runner=runner)
     except ConfigError as e:
+        runner.close()
         print(f"handeye serve: {e}", file=sys.stderr)
         return 2
     if app.state.api_token.created:
         print(first_start_notice(app.state.api_token), file=sys.stderr, flush=True)
-    _end_stale_children(config)
     server_config = uvicorn.Config(app, host=host, port=port, log_level="info",
                                    timeout_graceful_shutdown=5)
     logging.getLogger("uvicorn.access").addFilter(quiet_reads)

@@ -129,7 +129,29 @@ def wait_children(pid: int, match: str, timeout_s: float = 30.0) -> dict[int, st
         if found:
             return found
         time.sleep(0.05)
-    raise AssertionError(f"no child of {pid} running {match!r}: {children_of(pid)}")
+    raise AssertionError(f"no child of {pid} runs {match!r}: {children_of(pid)}")
+
+
+def descendants_of(pid: int) -> dict[int, str]:
+    """Living processes below ``pid`` (its children, theirs, ...): ``{pid: command line}``."""
+    out: dict[int, str] = {}
+    todo = [pid]
+    while todo:
+        found = children_of(todo.pop())
+        out.update(found)
+        todo.extend(found)
+    return out
+
+
+def wait_descendants(pid: int, match: str, timeout_s: float = 30.0) -> dict[int, str]:
+    """Processes below ``pid`` whose command line contains ``match``, once there is one."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        found = {p: c for p, c in descendants_of(pid).items() if match in c}
+        if found:
+            return found
+        time.sleep(0.05)
+    raise AssertionError(f"nothing below {pid} runs {match!r}: {descendants_of(pid)}")
 
 
 @dataclass
@@ -228,6 +250,7 @@ class SoakRow:
     run_s: float
     stats: ProcStats
     children: list[str]
+    left: list[str]  # what the runs started and did not end (run_children)
 
 
 def job_run_s(job: dict) -> float:
@@ -242,9 +265,19 @@ RUN_CHILDREN = ("service.sim", "spawn_main")  # the simulated controller, the ur
 
 
 def run_children(pid: int) -> list[str]:
-    """Children of ``pid`` that a run starts and must end (not multiprocessing's resource
-    tracker, which lives as long as the server)."""
-    return [c for c in children_of(pid).values() if any(m in c for m in RUN_CHILDREN)]
+    """What the runs of the service ``pid`` started and must have ended: the processes its
+    run processes started (the simulated controller, ur_rtde's worker), and a run process
+    beyond the one kept warm for the next run. Not multiprocessing's resource tracker,
+    which lives as long as the server."""
+    direct = children_of(pid)
+    grandchildren = [c for p in direct for c in children_of(p).values()]
+    run_processes = [c for c in direct.values() if "spawn_main" in c]
+    direct_sims = [c for c in direct.values() if "service.sim" in c]
+    return grandchildren + direct_sims + run_processes[1:]
+
+
+def _warm_run_process(pid: int) -> bool:
+    return any("spawn_main" in c for c in children_of(pid).values())
 
 
 def soak(server: LiveServer, n_runs: int, on_row=None, **body) -> list[SoakRow]:
@@ -254,10 +287,13 @@ def soak(server: LiveServer, n_runs: int, on_row=None, **body) -> list[SoakRow]:
     for k in range(1, n_runs + 1):
         job = run_to_end(server, **body)
         deadline = time.monotonic() + 10.0
-        while run_children(server.proc.pid) and time.monotonic() < deadline:
+        while time.monotonic() < deadline and (
+            run_children(server.proc.pid) or not _warm_run_process(server.proc.pid)
+        ):
             time.sleep(0.05)
         row = SoakRow(k, job["state"], job_run_s(job), proc_stats(server.proc.pid),
-                      sorted(children_of(server.proc.pid).values()))
+                      sorted(children_of(server.proc.pid).values()),
+                      run_children(server.proc.pid))
         rows.append(row)
         if on_row:
             on_row(row)

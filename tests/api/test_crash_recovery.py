@@ -1,6 +1,6 @@
-"""``kill -9`` of the service mid-run: its children die with it, a restart tells why the job
-ended, keeps its log readable and runs again at once; stale children of a killed service are
-ended at start, and nothing the service did not start is touched.
+"""``kill -9`` of the service mid-run: its run process and what that started die with it, a
+restart tells why the job ended, keeps its log readable and runs again at once; stale children
+of a killed service are ended at start, and nothing the service did not start is touched.
 
 The real server (``serve``), the real runner and the simulated controller it starts, each
 test on its own loopback address."""
@@ -23,12 +23,12 @@ from service.procs import identity, is_alive, registry_path
 from .lifecycle_fixtures import (
     AUTH,
     cell_doc,
-    children_of,
+    descendants_of,
     kill_only,
     run_to_end,
     sse_until,
     start_run,
-    wait_children,
+    wait_descendants,
     write_cell_yaml,
 )
 from .server_fixtures import LiveServer
@@ -58,8 +58,8 @@ def killed_mid_run(tmp_path_factory):
         events = sse_until(f"{first.url}/calibrations/{job_id}/events",
                            until=lambda kind, _: kind == "pose")
         assert events[-1][0] == "pose", events[-3:]
-        wait_children(first.proc.pid, "service.sim")
-        children = children_of(first.proc.pid)
+        wait_descendants(first.proc.pid, "service.sim")
+        children = descendants_of(first.proc.pid)  # the run process and what it started
         server_pid = first.proc.pid
         kill_only(first, signal.SIGKILL)
         first.proc.wait(timeout=10)
@@ -87,7 +87,9 @@ def test_after_a_restart_the_interrupted_job_says_why_keeps_its_log_and_a_new_ru
         assert job["state"] == "interrupted"
         assert job["error"] == f"service stopped during the run (pid {server_pid})"
         run_log = read_run(job["mcap_path"])
-        assert run_log.truncated and len(run_log.samples) >= 1
+        # the run process, cancelled as the service died, closes its log; a log cut off by
+        # a harder death reads too (truncated)
+        assert len(run_log.samples) >= 1
         again = run_to_end(second, n_poses=3)
         assert again["state"] == "succeeded", again["error"]
     finally:

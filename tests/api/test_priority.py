@@ -12,7 +12,7 @@ from service.api.jobs import JobManager
 from service.api.priority import ThreadLauncher, lower_this_thread, thread_nice
 from service.api.store import Store
 
-from .lifecycle_fixtures import write_cell_yaml
+from .lifecycle_fixtures import wait_children, write_cell_yaml
 from .server_fixtures import FakeClock, FakeRunner, LiveServer, sim_config
 
 
@@ -84,11 +84,20 @@ def _nice_of(pid: int, tid: int) -> int:
     return int(stat[16])
 
 
-def test_the_live_service_serves_http_ten_nice_steps_below_its_own(tmp_path):
-    server = LiveServer(write_cell_yaml(tmp_path)).start()
-    try:
-        pid = server.proc.pid
-        base = _in_a_thread(thread_nice)  # the server inherits this process's nice value
-        assert _nice_of(pid, pid) == min(19, base + 10)  # the event loop is the main thread
-    finally:
-        server.stop()
+@pytest.fixture(scope="module")
+def live_server(tmp_path_factory):
+    server = LiveServer(write_cell_yaml(tmp_path_factory.mktemp("priority"))).start()
+    yield server
+    server.stop()
+
+
+def test_the_live_service_serves_http_ten_nice_steps_below_its_own(live_server):
+    pid = live_server.proc.pid
+    base = _in_a_thread(thread_nice)  # the server inherits this process's nice value
+    assert _nice_of(pid, pid) == min(19, base + 10)  # the event loop is the main thread
+
+
+def test_the_live_services_run_process_keeps_the_services_own_priority(live_server):
+    base = _in_a_thread(thread_nice)
+    warm = wait_children(live_server.proc.pid, "spawn_main")  # the next run's process
+    assert [_nice_of(p, p) for p in warm] == [base]

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from .lifecycle_fixtures import RUN_CHILDREN, soak, watched_run, write_cell_yaml
+from .lifecycle_fixtures import soak, watched_run, write_cell_yaml
 from .server_fixtures import LiveServer
 
 pytestmark = pytest.mark.slow
@@ -44,8 +44,12 @@ def test_runs_in_a_row_leave_no_growth_in_threads(soaked):
 
 
 def test_every_run_ends_the_child_processes_it_started(soaked):
-    left = [[c for c in r.children if any(m in c for m in RUN_CHILDREN)] for r in soaked]
-    assert left == [[]] * N_RUNS, left
+    assert [r.left for r in soaked] == [[]] * N_RUNS, [r.left for r in soaked]
+
+
+def test_between_runs_one_run_process_waits_warm_for_the_next(soaked):
+    warm = [sum("spawn_main" in c for c in r.children) for r in soaked]
+    assert warm == [1] * N_RUNS, [r.children for r in soaked]
 
 
 def test_runs_in_a_row_leave_no_growth_in_child_processes(soaked):
