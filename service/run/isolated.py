@@ -40,12 +40,14 @@ threads lower theirs.
 from __future__ import annotations
 
 import atexit
+import collections
 import contextlib
 import dataclasses
 import importlib
 import logging
 import multiprocessing
 import os
+import pickle
 import queue
 import signal
 import sys
@@ -97,6 +99,63 @@ def _failed(why: str, mcap_path: str | None = None, state: str = "failed") -> An
                       failure="internal" if state == "failed" else None)
 
 
+class _Outbox:
+    """The child's messages to the parent, sent from a thread of their own.
+
+    The run never waits for the parent: a parent slow to read (its interpreter busy
+    with readers) would otherwise stall the run on a full pipe. Messages go in
+    order; live frames are the exception, only the newest one waiting is sent (the
+    live view needs no backlog).
+    """
+
+    def __init__(self, conn: Any) -> None:
+        self._conn = conn
+        self._cond = threading.Condition()
+        self._messages: collections.deque[tuple] = collections.deque()
+        self._frame: Any = None
+        self._closed = False
+        self._thread = threading.Thread(target=self._serve, name="handeye-run-outbox",
+                                        daemon=True)
+        self._thread.start()
+
+    def put(self, message: tuple) -> None:
+        with self._cond:
+            self._messages.append(message)
+            self._cond.notify()
+
+    def put_frame(self, frame: Any) -> None:
+        with self._cond:
+            self._frame = frame
+            self._cond.notify()
+
+    def close(self, timeout_s: float) -> None:
+        """Send what is waiting (at most ``timeout_s`` seconds), then stop."""
+        with self._cond:
+            self._closed = True
+            self._cond.notify()
+        self._thread.join(timeout_s)
+
+    def _serve(self) -> None:
+        while True:
+            with self._cond:
+                while not self._messages and self._frame is None and not self._closed:
+                    self._cond.wait()
+                last = bool(self._messages) and self._messages[0][0] == "outcome"
+                if self._messages and not (last and self._frame is not None):
+                    message = self._messages.popleft()
+                elif self._frame is not None:  # the newest frame, and before the outcome
+                    message, self._frame = ("frame", self._frame), None
+                else:
+                    return
+            try:
+                self._conn.send(message)
+            except (OSError, ValueError):  # the parent is gone
+                return
+            except Exception as e:  # noqa: BLE001 - a message that cannot be pickled is lost
+                print(f"handeye run process: a {message[0]!r} message could not be sent: {e}",
+                      file=sys.stderr)
+
+
 def _child_main(conn: Any, parent_pid: int, registry: str | None,
                 runner_path: str) -> None:  # pragma: no cover - runs in the child
     """The run process: warm up, wait for one run, run it, relay, exit."""
@@ -106,17 +165,12 @@ def _child_main(conn: Any, parent_pid: int, registry: str | None,
     procs.die_with_parent(parent_pid)
     if registry:
         procs.use_registry(registry)
-    send_lock = threading.Lock()
-
-    def send(message: tuple) -> None:
-        with send_lock, contextlib.suppress(OSError, ValueError):
-            conn.send(message)
-
+    outbox = _Outbox(conn)
     root = logging.getLogger()
-    root.handlers[:] = [_ForwardLogs(send)]
+    root.handlers[:] = [_ForwardLogs(outbox.put)]
     root.setLevel(logging.INFO)
     runner = _import_runner(runner_path)
-    send(("ready",))
+    outbox.put(("ready",))
     try:
         request = conn.recv()
     except (EOFError, OSError, KeyboardInterrupt):
@@ -127,7 +181,7 @@ def _child_main(conn: Any, parent_pid: int, registry: str | None,
     answers: queue.SimpleQueue = queue.SimpleQueue()
 
     def approve(plan_doc: dict, preview_path: Path) -> bool:
-        send(("approve", plan_doc, str(preview_path)))
+        outbox.put(("approve", plan_doc, str(preview_path)))
         while not cancel.is_set():
             with contextlib.suppress(queue.Empty):
                 return bool(answers.get(timeout=0.05))
@@ -135,7 +189,7 @@ def _child_main(conn: Any, parent_pid: int, registry: str | None,
 
     extra: dict[str, Any] = {}
     if wants_frames:
-        extra["on_frame"] = lambda frame: send(("frame", frame))
+        extra["on_frame"] = outbox.put_frame
     if wants_approval:
         extra["approve"] = approve
     options = dataclasses.replace(options, **extra)
@@ -143,23 +197,23 @@ def _child_main(conn: Any, parent_pid: int, registry: str | None,
     def run() -> None:
         try:
             outcome = runner(config, config_text, options,
-                             lambda event: send(("event", _event_dict(event))), cancel)
+                             lambda event: outbox.put(("event", _event_dict(event))), cancel)
         except BaseException as e:  # noqa: BLE001 - the run ends with a state, whatever broke
             outcome = _failed(f"run process: unexpected {type(e).__name__}: {e}")
         try:
-            with send_lock:
-                conn.send(("outcome", outcome))
+            pickle.dumps(outcome)
         except Exception as e:  # noqa: BLE001 - e.g. a result that cannot be pickled
-            send(("outcome", _failed(f"run process: its outcome could not be sent ({e})",
-                                     getattr(outcome, "mcap_path", None),
-                                     "cancelled" if cancel.is_set() else "failed")))
+            outcome = _failed(f"run process: its outcome could not be sent ({e})",
+                              getattr(outcome, "mcap_path", None),
+                              "cancelled" if cancel.is_set() else "failed")
+        outbox.put(("outcome", outcome))
 
     worker = threading.Thread(target=run, name="handeye-run", daemon=True)
     worker.start()
     while worker.is_alive():
         try:
             message = conn.recv()
-        except (EOFError, OSError):  # the service is gone: stop the arm, end
+        except (EOFError, OSError):  # the service is gone, or took the outcome: stop, end
             cancel.set()
             break
         if message[0] == "cancel":
@@ -167,6 +221,7 @@ def _child_main(conn: Any, parent_pid: int, registry: str | None,
         elif message[0] == "approved":
             answers.put(bool(message[1]))
     worker.join(CANCEL_GRACE_S)
+    outbox.close(JOIN_S)
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(0)

@@ -45,10 +45,12 @@ def test_the_run_happens_in_another_process_and_its_events_and_outcome_come_back
     assert outcome.result == {"config": {"cell": 1}, "text": "cell: 1\n"}
 
 
-def test_live_frames_reach_the_parents_frame_sink_in_order():
+def test_the_newest_live_frame_reaches_the_parents_frame_sink_and_none_out_of_order():
     frames: list[bytes] = []
-    outcome, _ = run(make_runner("emits_and_succeeds"), Options(on_frame=frames.append))
-    assert frames == [b"frame 1", b"frame 2", b"frame 3"]
+    run(make_runner("emits_and_succeeds"), Options(on_frame=frames.append, n_events=20))
+    numbers = [int(f.split()[1]) for f in frames]
+    assert numbers[-1] == 20  # frames still waiting when a newer one comes are dropped
+    assert numbers == sorted(set(numbers))
 
 
 def test_a_cancel_in_the_parent_reaches_the_run_in_the_child():
