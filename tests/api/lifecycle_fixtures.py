@@ -121,17 +121,6 @@ def children_of(pid: int) -> dict[int, str]:
     return out
 
 
-def wait_children(pid: int, match: str, timeout_s: float = 30.0) -> dict[int, str]:
-    """Children of ``pid`` whose command line contains ``match``, once there is one."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        found = {p: c for p, c in children_of(pid).items() if match in c}
-        if found:
-            return found
-        time.sleep(0.05)
-    raise AssertionError(f"no child of {pid} runs {match!r}: {children_of(pid)}")
-
-
 def descendants_of(pid: int) -> dict[int, str]:
     """Living processes below ``pid`` (its children, theirs, ...): ``{pid: command line}``."""
     out: dict[int, str] = {}
@@ -143,15 +132,18 @@ def descendants_of(pid: int) -> dict[int, str]:
     return out
 
 
-def wait_descendants(pid: int, match: str, timeout_s: float = 30.0) -> dict[int, str]:
-    """Processes below ``pid`` whose command line contains ``match``, once there is one."""
+def wait_children(pid: int, match: str, timeout_s: float = 30.0,
+                  deep: bool = False) -> dict[int, str]:
+    """Children of ``pid`` (``deep``: any process below it) whose command line contains
+    ``match``, once there is one."""
+    below = descendants_of if deep else children_of
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        found = {p: c for p, c in descendants_of(pid).items() if match in c}
+        found = {p: c for p, c in below(pid).items() if match in c}
         if found:
             return found
         time.sleep(0.05)
-    raise AssertionError(f"nothing below {pid} runs {match!r}: {descendants_of(pid)}")
+    raise AssertionError(f"nothing below {pid} runs {match!r}: {below(pid)}")
 
 
 @dataclass

@@ -28,7 +28,7 @@ from .lifecycle_fixtures import (
     run_to_end,
     sse_until,
     start_run,
-    wait_descendants,
+    wait_children,
     write_cell_yaml,
 )
 from .server_fixtures import LiveServer
@@ -58,7 +58,7 @@ def killed_mid_run(tmp_path_factory):
         events = sse_until(f"{first.url}/calibrations/{job_id}/events",
                            until=lambda kind, _: kind == "pose")
         assert events[-1][0] == "pose", events[-3:]
-        wait_descendants(first.proc.pid, "service.sim")
+        wait_children(first.proc.pid, "service.sim", deep=True)
         children = descendants_of(first.proc.pid)  # the run process and what it started
         server_pid = first.proc.pid
         kill_only(first, signal.SIGKILL)
