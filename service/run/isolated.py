@@ -375,6 +375,9 @@ class ProcessRunner:
                                   send, watcher)
         finally:
             done.set()
+            if outcome is None and child.process.is_alive():  # the relay broke: the run's
+                send(("cancel",))  # own cancel stops the arm; a kill only if it hangs
+                child.process.join(self._cancel_grace_s)
             self._end(child, kill=outcome is None)
             if self._warm:  # after the run: its imports would take the run's CPU time
                 self._requests.put(None)
@@ -395,11 +398,15 @@ class ProcessRunner:
                 return _failed("cancelled before the run started", state="cancelled")
             if not child.process.is_alive() or time.monotonic() > deadline:
                 return None
-        try:
-            if child.conn.recv() != ("ready",):
+        while True:  # the child may log while it warms up
+            try:
+                message = child.conn.recv()
+            except (EOFError, OSError):
                 return None
-        except (EOFError, OSError):
-            return None
+            if message == ("ready",):
+                break
+            if message[0] == "log":
+                logging.getLogger(message[2]).log(message[1], "%s", message[3])
         plain = dataclasses.replace(options, on_frame=None, approve=None)
         send(("run", config, config_text, plain, options.on_frame is not None,
               options.approve is not None))

@@ -15,6 +15,8 @@ from typing import Any
 
 WAIT_S = 30.0  # longer than any test waits: a runner that gets here failed its test
 
+logging.getLogger("handeye.run.test").info("runners imported")  # a record before "ready"
+
 
 @dataclass
 class Options:
@@ -42,6 +44,8 @@ def emits_and_succeeds(config, config_text, options, on_event, cancel):
 def waits_for_the_cancel(config, config_text, options, on_event, cancel):
     on_event(_event("step", "moving"))
     if cancel.wait(WAIT_S):
+        if options.out_dir is not None:
+            (Path(options.out_dir) / "cancel-seen").write_text("the run saw the cancel")
         return SimpleNamespace(state="cancelled", result=None, mcap_path=None,
                                error="cancelled by the operator")
     return SimpleNamespace(state="succeeded", result=None, mcap_path=None, error="no cancel came")

@@ -100,7 +100,18 @@ def test_the_childs_log_records_are_logged_by_the_parent(caplog):
     assert outcome.state == "succeeded"
     assert [(r.name, r.levelno, r.getMessage()) for r in caplog.records
             if r.name == "handeye.run.test"] == [
+        ("handeye.run.test", logging.INFO, "runners imported"),  # logged while warming up
         ("handeye.run.test", logging.WARNING, "the camera is dim")]
+
+
+def test_a_relay_that_breaks_cancels_the_run_before_the_process_ends(tmp_path):
+    def broken_sink(event: dict) -> None:
+        raise RuntimeError("the job store is gone")
+
+    with pytest.raises(RuntimeError, match="store is gone"):
+        make_runner("waits_for_the_cancel")({"cell": 1}, "", Options(out_dir=tmp_path),
+                                            broken_sink, threading.Event())
+    assert (tmp_path / "cancel-seen").exists()  # stopped by its own cancel, not killed
 
 
 def test_a_warm_process_waits_for_the_next_run_and_ends_with_the_runner():
