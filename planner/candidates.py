@@ -41,6 +41,7 @@ from planner.safety import check_configurations, point_reason, points_allowed
 from planner.selection import StationJacobians, adjoint_batch, invert_batch, station_jacobians
 from planner.visibility import (
     image_margin_px,
+    on_axis_size_px,
     pose_geometry,
     projected_size_px,
     robust_margin_px,
@@ -111,7 +112,7 @@ def sample_camera_target_poses(
     min_size_px : the size the target should have [px] (0: any).
     """
     Kmat = intrinsics.K
-    size_at_1m = _size_at_1m_px(intrinsics, target)
+    size_at_1m = on_axis_size_px(intrinsics, target)
     every = _hull_points(target)
     d_lo = np.full(n, float(distance_band_m[0]))
     C = np.zeros((n, 4, 4))
@@ -148,14 +149,6 @@ def _hull_points(target: TargetSpec) -> Array:
     d = pts[:, 0] - pts[:, 1]
     extreme = pts[[np.argmin(s), np.argmax(s), np.argmin(d), np.argmax(d)]]
     return np.vstack([target_outline(target), extreme])
-
-
-def _size_at_1m_px(intrinsics: Intrinsics, target: TargetSpec) -> float:
-    """Size [px] of the target fronto-parallel on the axis 1 m away (pinhole)."""
-    c = target_outline(target)
-    area = float(np.linalg.norm(c[1] - c[0]) * np.linalg.norm(c[3] - c[0]))
-    K = intrinsics.K
-    return float(np.sqrt(K[0, 0] * K[1, 1] * area))
 
 
 def _on_axis_poses(

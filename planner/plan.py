@@ -61,7 +61,7 @@ from planner.selection import (
     station_jacobians,
     with_intrinsics_prior,
 )
-from planner.visibility import intrinsics_names, largest_target_px
+from planner.visibility import intrinsics_names, largest_target_px, on_axis_size_px
 from solver.problem import Intrinsics, Setup, TargetSpec
 from solver.targets import target_outline, target_points
 from solver.transforms import Array, transform_to_pose
@@ -330,7 +330,7 @@ def target_size_problem(
     holds a target of that size fronto-parallel
     (:func:`planner.visibility.largest_target_px`); and the target, on the
     axis fronto-parallel at the near end of ``distance_band_m``, is at least
-    that big (pinhole: ``sqrt(fx fy A) / d``, ``A`` the outline's area [m²]).
+    that big (:func:`planner.visibility.on_axis_size_px`).
     """
     if not min_target_px >= 0:
         return f"{min_target_px:g} px must be >= 0"
@@ -343,8 +343,7 @@ def target_size_problem(
                 f"{intrinsics.width}x{intrinsics.height} image holds it at most {room:.0f} px "
                 f"big with the {margin_px:g} px margin (square root of the target's area in "
                 "the image); lower min_target_px (or margin_px)")
-    area = float(np.linalg.norm(outline[1] - outline[0]) * np.linalg.norm(outline[3] - outline[0]))
-    near = float(np.sqrt(intrinsics.K[0, 0] * intrinsics.K[1, 1] * area) / distance_band_m[0])
+    near = on_axis_size_px(intrinsics, target, distance_band_m[0])
     if min_target_px > near:
         return (f"{min_target_px:g} px is more than the target is even at the near end of the "
                 f"distance band ({distance_band_m[0]:g} m: {near:.0f} px): bring the band "

@@ -85,6 +85,15 @@ def projected_size_px(outline_px: Array) -> Array:
     return np.sqrt(0.5 * np.abs(twice))
 
 
+def on_axis_size_px(intrinsics: Intrinsics, target: TargetSpec, distance_m: float = 1.0) -> float:
+    """Size [px] of the target fronto-parallel on the optical axis ``distance_m`` away
+    (pinhole, small target): ``sqrt(fx fy A) / d``, ``A`` the outline's area [m²]."""
+    c = target_outline(target)
+    area = float(np.linalg.norm(c[1] - c[0]) * np.linalg.norm(c[3] - c[0]))
+    K = intrinsics.K
+    return float(np.sqrt(K[0, 0] * K[1, 1] * area) / distance_m)
+
+
 def largest_target_px(
     width: int, height: int, outline_m: Array, margin_px: float
 ) -> float:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -121,9 +121,8 @@ def plan_request(
         Y_guess_trans_err_m=g.target_m,
         tool_bodies=tool_body_sizes(config),
     )
-    request.intrinsics_sigma = planning_intrinsics_sigma(
-        config, request.pixel_noise_px, request.margin_px)
-    return request
+    return replace(request, intrinsics_sigma=planning_intrinsics_sigma(
+        config, request.pixel_noise_px, request.margin_px))
 
 
 def planning_intrinsics_sigma(
