@@ -2,11 +2,10 @@
 
 The REST service answers its readers (dashboards, a line's MES polling results,
 event streams) on threads that share one interpreter lock. A run in a thread of
-the same process competes with them for that lock: under 50 readers it took 1.4
-to 2 times as long as unwatched, whatever the HTTP threads' CPU priority. In a
-process of its own the run has an interpreter to itself, and the operating
-system's scheduler gives it the service's own priority over the niced HTTP
-threads (:mod:`service.api.priority`).
+the same process would compete with them for that lock, whatever the threads'
+CPU priorities. In a process of its own the run has an interpreter to itself,
+and the operating system's scheduler gives it the service's own priority over
+the niced HTTP threads (:mod:`service.api.priority`).
 
 :class:`ProcessRunner` is a runner with the contract of
 ``service.run.runner.run_calibration``. Each run gets a fresh child process (no
@@ -406,7 +405,7 @@ class ProcessRunner:
             if message == ("ready",):
                 break
             if message[0] == "log":
-                logging.getLogger(message[2]).log(message[1], "%s", message[3])
+                _log_child_record(message)
         plain = dataclasses.replace(options, on_frame=None, approve=None)
         send(("run", config, config_text, plain, options.on_frame is not None,
               options.approve is not None))
@@ -424,7 +423,7 @@ class ProcessRunner:
             elif kind == "frame" and options.on_frame is not None:
                 options.on_frame(message[1])
             elif kind == "log":
-                logging.getLogger(message[2]).log(message[1], "%s", message[3])
+                _log_child_record(message)
             elif kind == "approve":
                 threading.Thread(target=self._answer, args=(options.approve, message, send),
                                  name="handeye-run-approval", daemon=True).start()
@@ -451,6 +450,11 @@ class ProcessRunner:
             log.error("the run process did not end %.0f s after the cancel; killing it (the "
                       "controller's watchdog stops the arm)", self._cancel_grace_s)
             child.process.kill()
+
+
+def _log_child_record(message: tuple) -> None:
+    """Log a record the child sent, ``("log", level, logger name, text)``, as the service's."""
+    logging.getLogger(message[2]).log(message[1], "%s", message[3])
 
 
 def _newest_log(out_dir: Path | None) -> str | None:

@@ -125,6 +125,11 @@ def test_a_warm_process_waits_for_the_next_run_and_ends_with_the_runner():
         outcome, _ = run(runner)
         assert outcome.state == "succeeded"
         assert not spare.process.is_alive()  # each run gets a fresh process
+        deadline = time.monotonic() + WAIT_S
+        while runner._spare is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        nxt = runner._spare
+        assert nxt is not None and nxt is not spare and nxt.process.is_alive()
     finally:
         runner.close()
-    assert runner._spare is None or not runner._spare.process.is_alive()
+    assert not nxt.process.is_alive()
