@@ -69,6 +69,8 @@ OURS: dict[str, SolveOptions] = {
     "ours: refined, robot noise (VCE)": SolveOptions(robot_prior="estimated",
                                                      refine_intrinsics=False),
     "ours: default (robot prior by CV)": SolveOptions(),
+    "ours: robot-error field": SolveOptions(robot_error="field"),
+    "ours: robot-error field, model X": SolveOptions(robot_error="field-model"),
 }
 """The ablations keep the (exact) intrinsics; the default chooses for itself."""
 
@@ -265,7 +267,12 @@ REAL_OURS: dict[str, SolveOptions] = {
     "ours: intrinsics always refined": SolveOptions(refine_intrinsics=True),
     "ours: refined, robot exact": SolveOptions(model_robot_noise=False),
     "ours: robot noise (VCE)": SolveOptions(robot_prior="estimated"),
+    "ours: robot-error field": SolveOptions(robot_error="field"),
+    "ours: robot-error field, model X": SolveOptions(robot_error="field-model"),
 }
+
+JUDGED = {"robot_error": "gates"}
+"""Options of the solve the real-data judgement scores (``--robot-error``)."""
 
 
 SPLIT_LIMIT = 200
@@ -333,7 +340,7 @@ def held_out_judgement(problem: HandEyeProblem,
     def mean_rms(fit) -> float:
         return holdout_over_splits(problem, fit, splits).mean_rms_px
 
-    return (mean_rms(ours_fit(SolveOptions())),
+    return (mean_rms(ours_fit(SolveOptions(**JUDGED))),
             {m: mean_rms(opencv_fit(m)) for m in ALL_METHODS})
 
 
@@ -368,7 +375,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-synthetic", action="store_true")
     ap.add_argument("--check", action="store_true",
                     help="only the real-data judgement; exit 1 if ours loses on a dataset")
+    ap.add_argument("--robot-error", choices=("gates", "field", "field-model"), default="gates",
+                    help="the robot-error model of the solve the judgement scores")
     args = ap.parse_args(argv)
+    JUDGED["robot_error"] = args.robot_error
     if args.check:
         return 0 if real_judgement() else 1
     if not args.skip_synthetic:

@@ -154,7 +154,9 @@ class Shooter:
     def __init__(self, cell: Cell, seed: int, mode: str, robot_prior: str = "auto",
                  robot_error: str = "random"):
         self.cell, self.seed, self.mode = cell, seed, mode
-        self.options = dataclasses.replace(cell.options, robot_prior=robot_prior)
+        self.options = (dataclasses.replace(cell.options, robot_error="field")
+                        if robot_prior == "field"
+                        else dataclasses.replace(cell.options, robot_prior=robot_prior))
         self.cache: dict[bytes, Sample] = {}
         self.ids, self.points = target_points(cell.request.target)
         self.arm = (ErrorModel.realistic(cell.request.model, np.random.default_rng(seed))
@@ -391,9 +393,10 @@ def main(argv: list[str]) -> int:
                     help="trials with synthetic (Gaussian) corners")
     ap.add_argument("--no-solve", action="store_true", help="predicted sigma only")
     ap.add_argument("--jobs", type=int, default=1, help="trials run in parallel processes")
-    ap.add_argument("--robot-prior", choices=("auto", "estimated"), default="auto",
+    ap.add_argument("--robot-prior", choices=("auto", "estimated", "field"), default="auto",
                     help="the solve's robot-prior choice (SolveOptions.robot_prior); "
-                         "'estimated' separates the planner from the prior selection")
+                         "'estimated' separates the planner from the prior selection; "
+                         "'field' solves with the robot-error field (robot_error='field')")
     ap.add_argument("--pixel-noise-px", type=float, default=None,
                     help="corner noise the planner weighs stations by and the synthetic corners "
                          "carry [px] (default: the config's; the rendered images have ~0.004)")

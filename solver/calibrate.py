@@ -95,6 +95,7 @@ from solver.refine import (
     refine,
     sandwich_covariance,
 )
+from solver.robot_error import absorb_systematic, field_rms, position_field_basis
 from solver.targets import target_points
 from solver.transforms import Array, invert_transform, is_rigid_transform, se3_log
 from solver.uncertainty import uncertainty_from_covariance, with_robot_accuracy
@@ -191,8 +192,11 @@ class SolveOptions:
     robot_accuracy_deg: float = 0.0
     robot_repeatability_mm: float = 0.0
     kinematics: str = "auto"
+    robot_error: str = "gates"
 
     def __post_init__(self) -> None:
+        if self.robot_error not in ("gates", "field", "field-model"):
+            raise ValueError(f"robot_error must be 'gates' or 'field', got {self.robot_error!r}")
         if self.kinematics not in ("auto", "on", "off"):
             raise ValueError(f"kinematics must be 'auto', 'on' or 'off', got "
                              f"{self.kinematics!r}")
@@ -339,6 +343,10 @@ def _noise_dict(fit: RefineResult, estimated: NoiseModel, selection: PriorSelect
         "robot_translation_mm": float(1000.0 * estimated.sigma_robot_trans_m),
         "variance_factor": float(fit.variance_factor),
     }
+    if fit.systematic is not None and fit.systematic.size:
+        rot, trans = field_rms(fit.systematic)
+        out["robot_systematic_rotation_deg"] = float(np.degrees(rot))
+        out["robot_systematic_translation_mm"] = 1000.0 * trans
     if selection is not None:
         out["robot_prior_factor"] = float(selection.factor)
         if selection.specification_p is not None:
@@ -365,12 +373,17 @@ def _fit(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Intrinsics, X0: A
         lin = solve_linear([o.M for o in obs], [o.C for o in obs])
         return refine(*args, intrinsics, lin.X, lin.Y, model_robot_noise=False,
                       loss=opts.loss, f_scale=opts.f_scale, iterate=False)
+    basis = rot = None
+    if opts.robot_error.startswith("field") and opts.model_robot_noise:
+        field = position_field_basis(args[1])
+        basis, rot = field.basis, field.rotational
     return refine(
         *args, intrinsics, X0, Y0,
         model_robot_noise=opts.model_robot_noise,
         refine_intrinsics=opts.refine_intrinsics,
         loss=opts.loss, f_scale=opts.f_scale,
         noise=opts.noise, estimate_noise=opts.estimate_noise,
+        systematic_basis=basis, systematic_rot=rot,
     )
 
 
@@ -835,6 +848,22 @@ def _choose_intrinsics(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Int
     return fit, choice
 
 
+def _choose_intrinsics_field(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Intrinsics,
+                             fit: RefineResult, opts: SolveOptions
+                             ) -> tuple[RefineResult, IntrinsicsSelection | None]:
+    """:func:`_choose_intrinsics` for the robot-error field: the test and the
+    held-out views as there, the refit with the field."""
+    if (opts.refine_intrinsics != "auto" or not opts.refine
+            or len(obs) < opts.min_samples_for_selection or any(o.virtual for o in obs)):
+        return fit, None
+    choice = select_intrinsics_refinement(problem, obs, intrinsics, fit.X, fit.Y, fit.noise,
+                                          1.0, opts, test_factor=1.0)
+    if choice.refined:
+        fit = _fit(problem, obs, intrinsics, fit.X, fit.Y,
+                   replace(opts, refine_intrinsics=True, noise=fit.noise))
+    return fit, choice
+
+
 def _method_name(opts: SolveOptions, intrinsics_choice: IntrinsicsSelection | None = None
                  ) -> str:
     if not opts.refine:
@@ -926,10 +955,17 @@ def calibrate(problem: HandEyeProblem, options: SolveOptions | None = None) -> H
                 outliers.append(i)
                 rejected.append(Rejection(obs[i].sample.index, finding.reason))
         active.sort()
-    selecting = opts.refine and opts.model_robot_noise and opts.robot_prior == "auto"
+    field = opts.refine and opts.model_robot_noise and opts.robot_error.startswith("field")
+    selecting = (opts.refine and opts.model_robot_noise and opts.robot_prior == "auto"
+                 and not field)
     while True:
         fit = _fit(problem, [obs[i] for i in active], intr, X, Y, fixed)
         X, Y = fit.X, fit.Y
+        if field:
+            vce_noise, selection = fit.noise, None
+            if next_outlier(fit, fit.noise) is not None:
+                continue
+            break
         defer = selecting and len(active) == opts.min_samples_for_selection
         if not defer and next_outlier(fit, fit.noise) is not None:
             continue
@@ -945,9 +981,20 @@ def calibrate(problem: HandEyeProblem, options: SolveOptions | None = None) -> H
             break
         if len(active) <= LOO_BELOW or next_outlier(fit, vce_noise) is None:
             break
-    fit, intrinsics_choice = _choose_intrinsics(problem, [obs[i] for i in active], intr, fit,
-                                                vce_noise, selection, opts)
-    X, Y = fit.X, fit.Y
+    if field:
+        fit, intrinsics_choice = _choose_intrinsics_field(problem, [obs[i] for i in active],
+                                                          intr, fit, opts)
+        vce_noise = fit.noise
+        X, Y = fit.X, fit.Y
+        if opts.robot_error == "field":
+            X, Y = absorb_systematic(
+                problem.setup, [obs[i].sample.T_base_flange for i in active],
+                [obs[i].detection.points_target_m for i in active],
+                fit.intrinsics, fit.X, fit.Y, fit.systematic)
+    else:
+        fit, intrinsics_choice = _choose_intrinsics(problem, [obs[i] for i in active], intr,
+                                                    fit, vce_noise, selection, opts)
+        X, Y = fit.X, fit.Y
     intr = fit.intrinsics
     for o in obs:
         if o.ambiguous and not o.virtual:

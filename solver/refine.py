@@ -48,7 +48,8 @@ from solver.problem import Intrinsics, Setup
 from solver.transforms import Array, invert_transform
 
 _N_INTR_DIST = 5
-_FLOORS = {"pixel": 1e-5, "robot_rot": 1e-8, "robot_trans": 1e-8}
+_FLOORS = {"pixel": 1e-5, "robot_rot": 1e-8, "robot_trans": 1e-8, "sys_rot": 1e-9,
+           "sys_trans": 1e-9}
 
 
 @dataclass
@@ -65,17 +66,22 @@ class NoiseModel:
     sigma_px: float = 0.5
     sigma_robot_rot_rad: float = 2e-4
     sigma_robot_trans_m: float = 2e-4
+    sigma_systematic_rot_rad: float = 2e-4
+    sigma_systematic_trans_m: float = 2e-4
 
     def as_groups(self) -> dict[str, float]:
         return {
             "pixel": self.sigma_px,
             "robot_rot": self.sigma_robot_rot_rad,
             "robot_trans": self.sigma_robot_trans_m,
+            "sys_rot": self.sigma_systematic_rot_rad,
+            "sys_trans": self.sigma_systematic_trans_m,
         }
 
     @classmethod
     def from_groups(cls, g: dict[str, float]) -> NoiseModel:
-        return cls(g["pixel"], g["robot_rot"], g["robot_trans"])
+        return cls(g["pixel"], g["robot_rot"], g["robot_trans"],
+                   g.get("sys_rot", 2e-4), g.get("sys_trans", 2e-4))
 
 
 @dataclass
@@ -87,7 +93,8 @@ class RefineResult:
     X, Y : (4, 4) refined ``T_cammount_camera`` and ``T_tgtmount_target`` [m].
     intrinsics : the intrinsics used (refined when asked).
     corrections : (n, 6) flange twists ``d_i`` [rad, m] (zeros when the robot
-        is taken as exact); true flange pose = reported ``@ se3_exp(d_i)``.
+        is taken as exact); true flange pose = reported ``@ se3_exp(d_i)``;
+        the random and the systematic part together.
     noise : estimated (or given) noise scales.
     covariance : (12 [+9], 12 [+9]) covariance of ``[xi_X, xi_Y (, intrinsics)]``,
         right-perturbation twists ``[omega, v]`` of ``X`` and ``Y`` (rad, m),
@@ -98,6 +105,9 @@ class RefineResult:
     dof : residual rows less unknowns (the divisor of ``variance_factor``).
     nfev : residual evaluations over all solves.
     vce_iterations : solve-and-rescale rounds.
+    systematic : (n, 6) the systematic part of ``corrections`` (the field of
+        ``systematic_basis``; zeros without one).
+    systematic_coefficients : (k,) its coefficients.
     """
 
     X: Array
@@ -111,6 +121,8 @@ class RefineResult:
     dof: int = 1
     nfev: int = 0
     vce_iterations: int = 0
+    systematic: Array | None = None
+    systematic_coefficients: Array | None = None
 
 
 def se3_exp_many(xi: Array) -> Array:
@@ -239,6 +251,8 @@ class _Bundle:
         Y0: Array,
         robot: bool,
         refine_intrinsics: bool,
+        basis: Array | None = None,
+        basis_rot: Array | None = None,
     ) -> None:
         self.setup = setup
         self.F0 = np.array([np.asarray(T, dtype=float) for T in T_base_flange])
@@ -257,14 +271,21 @@ class _Bundle:
         self.X0, self.Y0 = np.asarray(X0, float), np.asarray(Y0, float)
         self.robot = robot
         self.k_intr = len(_intrinsics_vector(intrinsics)) if refine_intrinsics else 0
-        self.n_glob = 12 + self.k_intr
+        self.basis = None if basis is None or not robot else np.asarray(basis, dtype=float)
+        self.k_sys = 0 if self.basis is None else self.basis.shape[2]
+        self.sys_rot = (np.zeros(self.k_sys, bool) if basis_rot is None
+                        else np.asarray(basis_rot, bool))
+        self.beta0 = np.zeros(self.k_sys)
+        self.i_sys = 12 + self.k_intr
+        self.n_glob = 12 + self.k_intr + self.k_sys
         self.n_loc = 6 if robot else 0
         self.n_params = self.n_glob + self.n_loc * self.n
         self.m_pix = 2 * len(self.P)
         self.m_pri = self.n_loc * self.n
         self.intr_ref = _intrinsics_vector(intrinsics)
         self.intr_sigma = intrinsics_prior_sigma(intrinsics)
-        self.m = self.m_pix + self.m_pri + self.k_intr
+        self.m_sys0 = self.m_pix + self.m_pri + self.k_intr
+        self.m = self.m_sys0 + self.k_sys
         self._build_pattern()
 
     def _build_pattern(self) -> None:
@@ -281,6 +302,9 @@ class _Bundle:
         if self.k_intr:
             r.append(self.m_pix + self.m_pri + np.arange(self.k_intr))
             c.append(12 + np.arange(self.k_intr))
+        if self.k_sys:
+            r.append(self.m_sys0 + np.arange(self.k_sys))
+            c.append(self.i_sys + np.arange(self.k_sys))
         self._rows = np.concatenate(r)
         self._cols = np.concatenate(c)
 
@@ -288,6 +312,17 @@ class _Bundle:
         """Move the start values of ``X``, ``Y`` (and intrinsics) to those of ``p``."""
         X, Y, _, intr = self.state(p)
         self.X0, self.Y0, self.intr0 = X, Y, intr
+        self.beta0 = self.beta(p)
+
+    def beta(self, p: Array) -> Array:
+        """Coefficients of the systematic robot-error field (start value + step)."""
+        return self.beta0 + p[self.i_sys : self.n_glob]
+
+    def systematic(self, p: Array) -> Array:
+        """(n, 6) flange twists of the systematic field at every sample."""
+        if not self.k_sys:
+            return np.zeros((self.n, 6))
+        return self.basis @ self.beta(p)
 
     def split(self, p: Array) -> tuple[Array, Array, Array, Array]:
         xiX, xiY = p[:6], p[6:12]
@@ -297,6 +332,8 @@ class _Bundle:
 
     def state(self, p: Array) -> tuple[Array, Array, Array, Intrinsics]:
         xiX, xiY, d, dk = self.split(p)
+        if self.k_sys:
+            d = d + self.systematic(p)
         E = se3_exp_many(np.vstack([xiX, xiY, d]) if self.robot else np.vstack([xiX, xiY]))
         X = self.X0 @ E[0]
         Y = self.Y0 @ E[1]
@@ -342,6 +379,8 @@ class _Bundle:
             r = r_pix
         if self.k_intr:
             r = np.concatenate([r, (_intrinsics_vector(intr) - self.intr_ref) / self.intr_sigma])
+        if self.k_sys:
+            r = np.concatenate([r, self.beta(p) / self.sys_sigma(sig)])
         if not want_jac:
             return r, None, None
         N = len(self.P)
@@ -369,9 +408,16 @@ class _Bundle:
                 H = G @ Xi[:3, :3]
                 Jl[:, :, :3] = _cross_rows(H, q)
                 Jl[:, :, 3:] = -H
+            if self.k_sys:
+                Jg[:, :, self.i_sys :] = np.einsum(
+                    "nrj,njk->nrk", Jl, self.basis[self.sid])
             Jl = Jl.reshape(self.m_pix, 6)
         Jg = Jg.reshape(self.m_pix, self.n_glob)
         return r, Jg, Jl
+
+    def sys_sigma(self, sig: dict[str, float]) -> Array:
+        """(k_sys,) prior scale of every systematic coefficient."""
+        return np.where(self.sys_rot, sig["sys_rot"], sig["sys_trans"])
 
     def prior_diag(self, sig: dict[str, float]) -> Array:
         per = np.r_[np.full(3, 1.0 / sig["robot_rot"]), np.full(3, 1.0 / sig["robot_trans"])]
@@ -383,6 +429,8 @@ class _Bundle:
             data += [Jl.ravel(), self.prior_diag(sig)]
         if self.k_intr:
             data.append(1.0 / self.intr_sigma)
+        if self.k_sys:
+            data.append(1.0 / self.sys_sigma(sig))
         return csr_matrix(
             (np.concatenate(data), (self._rows, self._cols)), shape=(self.m, self.n_params)
         )
@@ -394,6 +442,10 @@ class _Bundle:
             pri = self.m_pix + np.arange(6 * self.n).reshape(self.n, 6)
             out["robot_rot"] = pri[:, :3].ravel()
             out["robot_trans"] = pri[:, 3:].ravel()
+        if self.k_sys:
+            rows = self.m_sys0 + np.arange(self.k_sys)
+            out["sys_rot"] = rows[self.sys_rot]
+            out["sys_trans"] = rows[~self.sys_rot]
         return out
 
 
@@ -492,18 +544,25 @@ def _normal(b: _Bundle, r: Array, Jg: Array, Jl: Array | None, w: Array,
     Ngg = Ag.T @ Ag
     gg = Ag.T @ e
     if b.k_intr:
-        ri = slice(b.m_pix + b.m_pri, b.m)
+        ri = slice(b.m_pix + b.m_pri, b.m_sys0)
         ki = np.arange(12, 12 + b.k_intr)
         wi = w[ri] / b.intr_sigma**2
         Ngg[ki, ki] += wi
         gg[ki] += w[ri] * r[ri] / b.intr_sigma
+    if b.k_sys:
+        rs = slice(b.m_sys0, b.m)
+        ks = np.arange(b.i_sys, b.n_glob)
+        ss = b.sys_sigma(sig)
+        Ngg[ks, ks] += w[rs] / ss**2
+        gg[ks] += w[rs] * r[rs] / ss
     if damping:
         Ngg = Ngg + damping * np.diag(np.diag(Ngg))
     if not b.robot:
         cov = np.linalg.pinv(Ngg)
         lev = np.zeros(0)
         if want_lev:
-            lev = np.concatenate([np.sum((Ag @ cov) * Ag, axis=1), _intr_leverage(b, cov, w)])
+            lev = np.concatenate([np.sum((Ag @ cov) * Ag, axis=1),
+                                  _global_prior_leverage(b, cov, w, sig)])
         return _Normal(cov, None, None, lev, -cov @ gg)
     Al = Jl * wp
     rp = slice(b.m_pix, b.m_pix + b.m_pri)
@@ -534,7 +593,7 @@ def _normal(b: _Bundle, r: Array, Jg: Array, Jl: Array | None, w: Array,
     else:
         lev = np.empty(b.m)
         lev[rp] = (np.diagonal(cov_ll, axis1=1, axis2=2) * pd**2).ravel()
-        lev[b.m_pix + b.m_pri :] = _intr_leverage(b, cov_gg, w)
+        lev[b.m_pix + b.m_pri :] = _global_prior_leverage(b, cov_gg, w, sig)
         AgC = Ag @ cov_gg
         for s, sl in enumerate(b.row_slices):
             a, l_ = Ag[sl], Al[sl]
@@ -544,12 +603,17 @@ def _normal(b: _Bundle, r: Array, Jg: Array, Jl: Array | None, w: Array,
     return _Normal(cov_gg, cov_gl, cov_ll, lev, np.concatenate([step_g, step_l.ravel()]))
 
 
-def _intr_leverage(b: _Bundle, cov_gg: Array, w: Array) -> Array:
-    """Leverages of the intrinsics prior rows."""
-    if not b.k_intr:
-        return np.zeros(0)
+def _global_prior_leverage(b: _Bundle, cov_gg: Array, w: Array,
+                           sig: dict[str, float]) -> Array:
+    """Leverages of the rows of the priors on global parameters: the
+    intrinsics, then the systematic robot-error coefficients."""
+    d = np.diag(cov_gg)
     ki = np.arange(12, 12 + b.k_intr)
-    return np.diag(cov_gg)[ki] * w[b.m_pix + b.m_pri :] / b.intr_sigma**2
+    ks = np.arange(b.i_sys, b.n_glob)
+    lev_i = (d[ki] * w[b.m_pix + b.m_pri : b.m_sys0] / b.intr_sigma**2 if b.k_intr
+             else np.zeros(0))
+    lev_s = d[ks] * w[b.m_sys0 :] / b.sys_sigma(sig) ** 2 if b.k_sys else np.zeros(0)
+    return np.concatenate([lev_i, lev_s])
 
 
 def _robust_cost(r: Array, loss: str, f_scale: float) -> float:
@@ -652,6 +716,8 @@ def refine(
     iterate: bool = True,
     polish: bool = True,
     max_iterations: int = 30,
+    systematic_basis: Array | None = None,
+    systematic_rot: Array | None = None,
 ) -> RefineResult:
     """Refine ``X``, ``Y`` (and optionally the intrinsics) from corners and robot poses.
 
@@ -683,9 +749,16 @@ def refine(
     polish : run the final ``least_squares``; without it the result is that of
         the Gauss-Newton steps (enough when starting near the optimum).
     max_iterations : Gauss-Newton steps of the first solve.
+    systematic_basis : (n, 6, k) basis of the systematic part of the robot's
+        pose error (:mod:`solver.robot_error`): sample ``i``'s flange twist is
+        ``d_i + systematic_basis[i] @ beta`` with ``beta`` global, held by a
+        zero-mean prior whose scales (``sigma_systematic_*``) are estimated
+        like the others. None: the robot error is random only.
+    systematic_rot : (k,) True where a coefficient's prior scale is the
+        rotational one (rad), False for the translational one (m).
     """
     b = _Bundle(setup, T_base_flange, points_target_m, corners_px, intrinsics, X0, Y0,
-                model_robot_noise, refine_intrinsics)
+                model_robot_noise, refine_intrinsics, systematic_basis, systematic_rot)
     sig = (noise or NoiseModel()).as_groups()
     groups = b.groups()
     kappa = np.ones(b.m)
@@ -727,14 +800,18 @@ def refine(
     dof = max(b.m - b.n_params, 1)
     vf = float(np.sum(w * r**2 / kappa)) / dof
     X, Y, _, intr = b.state(p)
-    corr = b.split(p)[2]
+    systematic = b.systematic(p)
+    corr = b.split(p)[2] + systematic
     out_noise = NoiseModel.from_groups(sig)
     if not model_robot_noise:
         out_noise = NoiseModel(sig["pixel"] * np.sqrt(vf), 0.0, 0.0)
+    k = b.i_sys
     return RefineResult(
         X=X, Y=Y, intrinsics=intr, corrections=corr.copy(), noise=out_noise,
-        covariance=norm.cov_gg * vf, variance_factor=vf, redundancy=red, dof=dof, nfev=nfev,
-        vce_iterations=rounds,
+        covariance=norm.cov_gg[:k, :k] * vf, variance_factor=vf, redundancy=red, dof=dof,
+        nfev=nfev, vce_iterations=rounds,
+        systematic=systematic.copy() if b.k_sys else None,
+        systematic_coefficients=b.beta(p).copy() if b.k_sys else None,
     )
 
 

@@ -20,6 +20,7 @@ from solver.refine import (
     refine,
     se3_exp_many,
 )
+from solver.robot_error import position_field_basis
 from solver.synthetic import make_scene, realistic_scene
 from solver.transforms import se3_exp, transform_error
 
@@ -42,10 +43,14 @@ def _linear_start(scene):
     return sol.X, sol.Y
 
 
-def _bundle(setup, robot, intrinsics, seed=0, n=6):
+def _bundle(setup, robot, intrinsics, seed=0, n=6, field=False):
     scene = realistic_scene(setup, n, np.random.default_rng(seed))
     args = _inputs(scene)
-    return _Bundle(*args, scene.X_true, scene.Y_true, robot, intrinsics)
+    if not field:
+        return _Bundle(*args, scene.X_true, scene.Y_true, robot, intrinsics)
+    basis = position_field_basis(args[1])
+    return _Bundle(*args, scene.X_true, scene.Y_true, robot, intrinsics, basis.basis,
+                   basis.rotational)
 
 
 def test_se3_exp_many_matches_se3_exp_row_by_row():
@@ -57,9 +62,10 @@ def test_se3_exp_many_matches_se3_exp_row_by_row():
 
 
 @pytest.mark.parametrize("setup", ["eye_to_hand", "eye_in_hand"])
-@pytest.mark.parametrize("robot,intrinsics", [(True, False), (False, True), (True, True)])
-def test_analytic_jacobian_matches_finite_differences(setup, robot, intrinsics):
-    b = _bundle(setup, robot, intrinsics)
+@pytest.mark.parametrize("robot,intrinsics,field", [(True, False, False), (False, True, False),
+                                                    (True, True, False), (True, True, True)])
+def test_analytic_jacobian_matches_finite_differences(setup, robot, intrinsics, field):
+    b = _bundle(setup, robot, intrinsics, field=field)
     sig = NoiseModel(0.2, 3e-4, 2e-4).as_groups()
     p = np.random.default_rng(1).normal(scale=1e-4, size=b.n_params)
     r, Jg, Jl = b.evaluate(p, sig, True)
@@ -74,9 +80,9 @@ def test_analytic_jacobian_matches_finite_differences(setup, robot, intrinsics):
     assert np.max(np.abs(Jn - J).max(axis=0) / scale) < 2e-3
 
 
-@pytest.mark.parametrize("robot", [True, False])
-def test_block_normal_equations_match_the_dense_solution(robot):
-    b = _bundle("eye_in_hand", robot, True)
+@pytest.mark.parametrize("robot,field", [(True, False), (False, False), (True, True)])
+def test_block_normal_equations_match_the_dense_solution(robot, field):
+    b = _bundle("eye_in_hand", robot, True, field=field)
     sig = NoiseModel(0.2, 3e-4, 2e-4).as_groups()
     p = np.random.default_rng(2).normal(scale=1e-4, size=b.n_params)
     r, Jg, Jl = b.evaluate(p, sig, True)
@@ -86,8 +92,9 @@ def test_block_normal_equations_match_the_dense_solution(robot):
     Ninv = np.linalg.inv(A.T @ A)
     np.testing.assert_allclose(blocks.step, -Ninv @ (A.T @ (r * np.sqrt(w))), rtol=1e-6,
                                atol=1e-12)
-    np.testing.assert_allclose(blocks.cov_gg, Ninv[: b.n_glob, : b.n_glob], rtol=1e-6,
-                               atol=1e-18)
+    # the field's coefficients make the matrix less well conditioned
+    np.testing.assert_allclose(blocks.cov_gg, Ninv[: b.n_glob, : b.n_glob],
+                               rtol=1e-5 if field else 1e-6, atol=1e-18)
     np.testing.assert_allclose(blocks.lev, np.sum((A @ Ninv) * A, axis=1), atol=1e-9)
 
 
