@@ -70,7 +70,6 @@ OURS: dict[str, SolveOptions] = {
                                                      refine_intrinsics=False),
     "ours: default (robot prior by CV)": SolveOptions(),
     "ours: robot-error field": SolveOptions(robot_error="field"),
-    "ours: robot-error field, model X": SolveOptions(robot_error="field-model"),
 }
 """The ablations keep the (exact) intrinsics; the default chooses for itself."""
 
@@ -268,7 +267,6 @@ REAL_OURS: dict[str, SolveOptions] = {
     "ours: refined, robot exact": SolveOptions(model_robot_noise=False),
     "ours: robot noise (VCE)": SolveOptions(robot_prior="estimated"),
     "ours: robot-error field": SolveOptions(robot_error="field"),
-    "ours: robot-error field, model X": SolveOptions(robot_error="field-model"),
 }
 
 JUDGED = {"robot_error": "gates"}
@@ -375,7 +373,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-synthetic", action="store_true")
     ap.add_argument("--check", action="store_true",
                     help="only the real-data judgement; exit 1 if ours loses on a dataset")
-    ap.add_argument("--robot-error", choices=("gates", "field", "field-model"), default="gates",
+    ap.add_argument("--robot-error", choices=("gates", "field"), default="gates",
                     help="the robot-error model of the solve the judgement scores")
     args = ap.parse_args(argv)
     JUDGED["robot_error"] = args.robot_error

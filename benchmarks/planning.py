@@ -396,7 +396,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--robot-prior", choices=("auto", "estimated", "field"), default="auto",
                     help="the solve's robot-prior choice (SolveOptions.robot_prior); "
                          "'estimated' separates the planner from the prior selection; "
-                         "'field' solves with the robot-error field (robot_error='field')")
+                         "'field' solves with one model of a random and a systematic robot "
+                         "error (SolveOptions.robot_error='field')")
     ap.add_argument("--pixel-noise-px", type=float, default=None,
                     help="corner noise the planner weighs stations by and the synthetic corners "
                          "carry [px] (default: the config's; the rendered images have ~0.004)")

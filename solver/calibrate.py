@@ -164,6 +164,13 @@ class SolveOptions:
         (:mod:`solver.kinematic_solve`): ``"auto"`` uses it when a
         likelihood-ratio test says the arm is not the controller's model,
         ``"on"`` always, ``"off"`` never.
+    robot_error : ``"gates"`` (default): the robot's pose error is random, and
+        the prior choice of step 6 trusts the poses more when held-out views
+        say so; ``"field"``: one model with a random and a systematic part
+        (:mod:`solver.robot_error`), every scale by variance components, the
+        systematic part the transforms can carry handed to them, and no
+        prior choice (a declared repeatability bounds the random part from
+        below). Not yet the default: see ``benchmarks/accuracy.py``.
     robot_repeatability_mm : the arm's pose repeatability as its datasheet
         gives it (ISO 9283 RP, "±" mm; 0: not declared). No arm returns to a
         pose better than this, so a weaker robot prior is not considered
@@ -195,7 +202,7 @@ class SolveOptions:
     robot_error: str = "gates"
 
     def __post_init__(self) -> None:
-        if self.robot_error not in ("gates", "field", "field-model"):
+        if self.robot_error not in ("gates", "field"):
             raise ValueError(f"robot_error must be 'gates' or 'field', got {self.robot_error!r}")
         if self.kinematics not in ("auto", "on", "off"):
             raise ValueError(f"kinematics must be 'auto', 'on' or 'off', got "
@@ -374,7 +381,7 @@ def _fit(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Intrinsics, X0: A
         return refine(*args, intrinsics, lin.X, lin.Y, model_robot_noise=False,
                       loss=opts.loss, f_scale=opts.f_scale, iterate=False)
     basis = rot = None
-    if opts.robot_error.startswith("field") and opts.model_robot_noise:
+    if opts.robot_error == "field" and opts.model_robot_noise:
         field = position_field_basis(args[1])
         basis, rot = field.basis, field.rotational
     return refine(
@@ -384,6 +391,8 @@ def _fit(problem: HandEyeProblem, obs: list[_Obs], intrinsics: Intrinsics, X0: A
         loss=opts.loss, f_scale=opts.f_scale,
         noise=opts.noise, estimate_noise=opts.estimate_noise,
         systematic_basis=basis, systematic_rot=rot,
+        robot_trans_floor_m=(1e-3 * opts.robot_repeatability_mm / ISO9283_RP_PER_SIGMA
+                             if basis is not None else 0.0),
     )
 
 
@@ -955,7 +964,7 @@ def calibrate(problem: HandEyeProblem, options: SolveOptions | None = None) -> H
                 outliers.append(i)
                 rejected.append(Rejection(obs[i].sample.index, finding.reason))
         active.sort()
-    field = opts.refine and opts.model_robot_noise and opts.robot_error.startswith("field")
+    field = opts.refine and opts.model_robot_noise and opts.robot_error == "field"
     selecting = (opts.refine and opts.model_robot_noise and opts.robot_prior == "auto"
                  and not field)
     while True:
@@ -985,12 +994,10 @@ def calibrate(problem: HandEyeProblem, options: SolveOptions | None = None) -> H
         fit, intrinsics_choice = _choose_intrinsics_field(problem, [obs[i] for i in active],
                                                           intr, fit, opts)
         vce_noise = fit.noise
-        X, Y = fit.X, fit.Y
-        if opts.robot_error == "field":
-            X, Y = absorb_systematic(
-                problem.setup, [obs[i].sample.T_base_flange for i in active],
-                [obs[i].detection.points_target_m for i in active],
-                fit.intrinsics, fit.X, fit.Y, fit.systematic)
+        X, Y = absorb_systematic(
+            problem.setup, [obs[i].sample.T_base_flange for i in active],
+            [obs[i].detection.points_target_m for i in active],
+            fit.intrinsics, fit.X, fit.Y, fit.systematic)
     else:
         fit, intrinsics_choice = _choose_intrinsics(problem, [obs[i] for i in active], intr,
                                                     fit, vce_noise, selection, opts)

@@ -673,7 +673,7 @@ def _gauss_newton(b: _Bundle, p: Array, sig: dict[str, float], loss: str, f_scal
 
 
 def _vce_update(name: str, sigma: float, factor: float,
-                history: dict[str, tuple[float, float]]) -> float:
+                history: dict[str, tuple[float, float]], floor: float) -> float:
     """New scale of a group from its variance factor (secant-accelerated fixed point).
 
     The plain update ``sigma^2 *= factor`` converges slowly when a group's
@@ -692,7 +692,7 @@ def _vce_update(name: str, sigma: float, factor: float,
                 step = -lf / slope
     history[name] = (ls, lf)
     step = float(np.clip(step, -4.6, 4.6))
-    return max(float(np.exp(0.5 * (ls + step))), _FLOORS[name])
+    return max(float(np.exp(0.5 * (ls + step))), floor)
 
 
 def refine(
@@ -718,6 +718,7 @@ def refine(
     max_iterations: int = 30,
     systematic_basis: Array | None = None,
     systematic_rot: Array | None = None,
+    robot_trans_floor_m: float = 0.0,
 ) -> RefineResult:
     """Refine ``X``, ``Y`` (and optionally the intrinsics) from corners and robot poses.
 
@@ -756,10 +757,15 @@ def refine(
         like the others. None: the robot error is random only.
     systematic_rot : (k,) True where a coefficient's prior scale is the
         rotational one (rad), False for the translational one (m).
+    robot_trans_floor_m : the estimated scale of the random robot translation
+        error never goes below this [m] (the arm's repeatability).
     """
     b = _Bundle(setup, T_base_flange, points_target_m, corners_px, intrinsics, X0, Y0,
                 model_robot_noise, refine_intrinsics, systematic_basis, systematic_rot)
     sig = (noise or NoiseModel()).as_groups()
+    floors = dict(_FLOORS, robot_trans=max(_FLOORS["robot_trans"], float(robot_trans_floor_m)))
+    if estimate_noise:
+        sig = {name: max(v, floors[name]) for name, v in sig.items()}
     groups = b.groups()
     kappa = np.ones(b.m)
     kappa[: b.m_pix] = gaussian_efficiency(loss, f_scale)
@@ -780,11 +786,11 @@ def refine(
                 red[name] = float(np.sum(1.0 - lev[rows]))
                 omega = float(np.sum(w[rows] * r[rows] ** 2 / kappa[rows]))
                 factors[name] = omega / red[name] if red[name] > 1e-6 else 1.0
-            if all(abs(f - 1.0) < vce_tol or (f < 1.0 and sig[name] <= _FLOORS[name])
+            if all(abs(f - 1.0) < vce_tol or (f < 1.0 and sig[name] <= floors[name])
                    for name, f in factors.items()):
                 break
             for name, f in factors.items():
-                sig[name] = _vce_update(name, sig[name], f, history)
+                sig[name] = _vce_update(name, sig[name], f, history, floors[name])
             p, k = _gauss_newton(b, p, sig, loss, f_scale, iterations=3)
             nfev += k
     if iterate and polish:

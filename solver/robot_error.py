@@ -11,15 +11,14 @@ The robot reports the flange pose ``F_i`` (``T_base_flange``); the true pose is
 - ``s_i``, the systematic part: a field over the workspace that nearby poses
   share (an arm whose link lengths, joint zeros or stiffness differ from the
   controller's model is off by nearly the same amount at nearby poses). Here
-  a twist linear in the flange position, in the base frame and in the
-  flange frame,
+  a base-frame twist linear in the flange position,
 
-  ``s_i = Ad(F_i^-1) @ A @ u_i + B @ u_i``,  ``u_i = (p_i - p_mean) / spread``,
+  ``s_i = Ad(F_i^-1) @ A @ u_i``,  ``u_i = (p_i - p_mean) / spread``,
 
-  with ``A`` and ``B`` (6, 3) unknown, ``p_mean`` and ``spread`` the centroid
-  and RMS distance of the samples' flange positions ``p_i``. Their rows are
-  held by zero-mean priors, one scale for the rotational rows (rad per
-  spread) and one for the translational rows (m per spread). In
+  with ``A`` (6, 3) unknown, ``p_mean`` and ``spread`` the centroid and RMS
+  distance of the samples' flange positions ``p_i``. Its rows are held by
+  zero-mean priors, one scale for the rotational rows (rad per spread) and
+  one for the translational rows (m per spread). In
   Gaussian-process terms it is a linear kernel over the flange position. Its
   constant part (a fixed twist of the whole arm in the base or the flange
   frame) is left out: ``X`` and ``Y`` absorb it exactly.
@@ -52,9 +51,8 @@ from solver.quality import predicted_camera_target
 from solver.refine import NoiseModel, refine, se3_exp_many
 from solver.transforms import Array, invert_transform
 
-N_COEFFICIENTS = 36
-"""Unknowns of the systematic field: a 6-twist per position axis, in the base
-and in the flange frame."""
+N_COEFFICIENTS = 18
+"""Unknowns of the systematic field: a base-frame 6-twist per position axis."""
 
 
 @dataclass(frozen=True)
@@ -63,9 +61,9 @@ class SystematicBasis:
 
     Attributes
     ----------
-    basis : (n, 6, 36) flange-frame twist of pose ``i`` per unit coefficient
-        (``A`` row-major, then ``B``).
-    rotational : (36,) True for a coefficient of a rotational row.
+    basis : (n, 6, 18) flange-frame twist of pose ``i`` per unit coefficient
+        (``A`` row-major).
+    rotational : (18,) True for a coefficient of a rotational row.
     centre_m : (3,) centroid of the flange positions in the base frame [m].
     spread_m : RMS distance of the flange positions from it [m].
     """
@@ -100,12 +98,11 @@ def position_field_basis(T_base_flange: list[Array] | Array) -> SystematicBasis:
     spread = float(np.sqrt(np.mean(np.sum((p - centre) ** 2, axis=1))))
     u = (p - centre) / max(spread, 1e-6)
     n = len(F)
-    K = np.zeros((n, 6, 18))
+    K = np.zeros((n, 6, N_COEFFICIENTS))
     for r in range(6):
         K[:, r, 3 * r : 3 * r + 3] = u
-    base = np.array([adjoint(invert_transform(Fi)) @ Ki for Fi, Ki in zip(F, K, strict=True)])
-    basis = np.concatenate([base, K], axis=2)
-    rotational = np.tile(np.repeat(np.arange(6) < 3, 3), 2)
+    basis = np.array([adjoint(invert_transform(Fi)) @ Ki for Fi, Ki in zip(F, K, strict=True)])
+    rotational = np.repeat(np.arange(6) < 3, 3)
     return SystematicBasis(basis=basis, rotational=rotational, centre_m=centre,
                            spread_m=spread)
 

@@ -27,14 +27,14 @@ def _inputs(scene):
             [s.detection.corners_px for s in pr.samples], pr.intrinsics)
 
 
-def test_the_field_is_a_base_and_a_flange_frame_twist_linear_in_the_flange_position():
+def test_the_field_is_a_base_frame_twist_linear_in_the_flange_position():
     F = _poses(7, 0)
     field = position_field_basis(F)
     beta = np.random.default_rng(1).normal(scale=1e-6, size=field.basis.shape[2])
-    A, B = beta[:18].reshape(6, 3), beta[18:].reshape(6, 3)
+    A = beta.reshape(6, 3)
     for Fi, Bi in zip(F, field.basis, strict=True):
         u = (Fi[:3, 3] - field.centre_m) / field.spread_m
-        expected = se3_exp(A @ u) @ Fi @ se3_exp(B @ u)
+        expected = se3_exp(A @ u) @ Fi
         np.testing.assert_allclose(Fi @ se3_exp(Bi @ beta), expected, atol=1e-11)
 
 
@@ -42,10 +42,9 @@ def test_the_field_in_the_base_frame_averages_to_zero_over_the_samples():
     """Its constant part, which X and Y absorb exactly, is left out."""
     F = _poses(9, 2)
     field = position_field_basis(F)
-    base = np.array([adjoint(Fi) @ Bi[:, :18] for Fi, Bi in zip(F, field.basis, strict=True)])
+    base = np.array([adjoint(Fi) @ Bi for Fi, Bi in zip(F, field.basis, strict=True)])
     np.testing.assert_allclose(base.sum(axis=0), 0.0, atol=1e-12)
-    np.testing.assert_allclose(field.basis[:, :, 18:].sum(axis=0), 0.0, atol=1e-12)
-    assert np.count_nonzero(field.rotational) == 18
+    assert np.count_nonzero(field.rotational) == 9
 
 
 def test_absorbing_no_systematic_error_keeps_the_transforms():
@@ -85,14 +84,23 @@ def test_a_random_robot_error_gives_a_systematic_part_smaller_than_the_random_on
 
 
 def test_a_robot_error_that_grows_across_the_workspace_is_found_systematic():
-    scene = realistic_scene("eye_to_hand", 20, np.random.default_rng(6),
-                            robot_trans_noise_m=0.5e-3, systematic_fraction=0.9)
-    setup, F, pts, uv, intr = _inputs(scene)
-    field = position_field_basis(F)
+    """Reported poses off by a base-frame twist linear in the position (0.5 mm
+    across the spread), with a tenth of that as random error."""
+    rng = np.random.default_rng(6)
+    scene = realistic_scene("eye_to_hand", 16, rng, robot_rot_noise_rad=0.0,
+                            robot_trans_noise_m=0.0, systematic_fraction=0.0)
+    setup, F_true, pts, uv, intr = _inputs(scene)
+    field = position_field_basis(F_true)
+    beta = np.zeros(18)
+    beta[9:] = rng.normal(scale=0.5e-3, size=9)
+    noise = np.hstack([rng.normal(scale=5e-6, size=(16, 3)), rng.normal(scale=5e-5, size=(16, 3))])
+    F = [Ft @ se3_exp(-(Bi @ beta) - e) for Ft, Bi, e in zip(F_true, field.basis, noise,
+                                                             strict=True)]
+    basis = position_field_basis(F)
     fit = refine(setup, F, pts, uv, intr, scene.X_true, scene.Y_true,
-                 systematic_basis=field.basis, systematic_rot=field.rotational)
+                 systematic_basis=basis.basis, systematic_rot=basis.rotational)
     _, trans = field_rms(fit.systematic)
-    assert trans > np.sqrt(3) * fit.noise.sigma_robot_trans_m
+    assert trans > 3 * np.sqrt(3) * fit.noise.sigma_robot_trans_m
 
 
 def test_the_field_solve_reports_its_systematic_part_in_the_noise_figures():
