@@ -178,9 +178,12 @@ def residual_chart(result: dict) -> str:
     return _png_uri(fig)
 
 
-def coverage_chart(log: RunLog, result: dict) -> str:
+def coverage_chart(log: RunLog, result: dict) -> str | None:
     """Top (x-y) and side (x-z) views in the base frame [m]: where the camera and the
-    target were at each station, with the camera's optical axis."""
+    target were at each station, with the camera's optical axis; None when the log holds
+    no frame (a result logged without its frames has no station to draw)."""
+    if not log.samples:
+        return None
     setup = result["setup"]
     x_name, y_name = unknown_names(setup)
     X, Y = np.asarray(result[x_name], float), np.asarray(result[y_name], float)

@@ -90,6 +90,18 @@ def test_the_change_against_a_previous_calibration_is_reported(run_log):
     assert ctx["change"]["rotation_deg"] == pytest.approx(0.0, abs=1e-9)
 
 
+def test_a_log_with_a_result_but_no_frames_gets_a_report_that_says_no_station_was_logged(
+        tmp_path):
+    rec = RunRecorder(tmp_path / "no-frames.mcap", config_text="setup: eye_to_hand\n",
+                      software_version="9.9.9")
+    rec.log_result(_result([]))
+    rec.close()
+    html = render_report(report_context(rec.path, replay=False))
+    assert re.search(r'<p id="coverage-chart"[^>]*>No frame was logged: there is no station',
+                     html)
+    assert 'id="residual-chart"' in html and "NOT ACCEPTED" in html
+
+
 # --- a run that ended without a result is filed too ----------------------------------------
 
 JOINTS_AT_END = [-1.5, -1.6, 1.8, -0.3, 1.57, 0.1]
