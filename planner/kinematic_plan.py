@@ -205,6 +205,29 @@ class KinematicPlanSummary:
         return out
 
 
+PLAN_FIGURE_KEYS = ("touch_error_mm_1sigma", "needed_poses", "needed_rule")
+"""The keys of a plan's kinematic block (:meth:`KinematicPlanSummary.to_dict`) that every
+view of the plan shows beside its poses (:func:`plan_figures`)."""
+
+
+def plan_figures(kinematics: dict) -> dict:
+    """What the operator is shown of a plan made for the kinematic error model.
+
+    Parameters
+    ----------
+    kinematics : a plan's kinematic block as in its JSON (:meth:`KinematicPlanSummary.to_dict`,
+        ``handeye-plan/1``'s ``kinematics``).
+
+    Returns
+    -------
+    ``{"touch_error_mm_1sigma": {"model_on", "model_off": {rms_mm, max_mm, task_poses}},
+    "needed_poses": int, "needed_rule": str}``: the predicted touch-error 1-sigma over the
+    task volume with the model on and off [mm], and the poses the model needs
+    (``needed_poses`` left out when the rule was not met within the poses looked at).
+    """
+    return {k: kinematics[k] for k in PLAN_FIGURE_KEYS if k in kinematics}
+
+
 def kinematic_columns(jac: StationJacobians, joints: Array, planning: KinematicPlanning
                       ) -> Array:
     """Whitened corner derivatives ``(K, P, 2, N_PARAMS)`` of the parameters at stations.

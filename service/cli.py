@@ -468,8 +468,9 @@ def _plan_table(pj: dict, arm_accuracy: tuple[float, float] = (0.0, 0.0)) -> str
 
 def _kinematics_lines(k: dict, travel_s: float | None) -> list[str]:
     """What a plan made for the kinematic error model predicts (``Plan.kinematics``)."""
-    on = k["touch_error_mm_1sigma"]["model_on"]
-    off = k["touch_error_mm_1sigma"]["model_off"]
+    from planner.kinematic_plan import plan_figures
+    from service.touch_error import planned_touch_error_lines
+
     ratios = [v["ratio"] for v in k["parameters"].values()]
     lines = [f"kinematic error model: {len(ratios)} parameters estimated, {len(k['held'])} "
              "held by the solve's rule (see --json: kinematics.held)"]
@@ -477,14 +478,7 @@ def _kinematics_lines(k: dict, travel_s: float | None) -> list[str]:
         worst = max(k["parameters"], key=lambda n: k["parameters"][n]["ratio"])
         lines.append(f"  predicted parameter 1-sigma: {np.median(ratios):.2f} of the prior "
                      f"(median), worst {worst} {k['parameters'][worst]['ratio']:.2f}")
-    lines.append(f"  predicted touch error 1-sigma over the task volume "
-                 f"({on['task_poses']} poses): model on RMS {on['rms_mm']:.2f} mm, "
-                 f"max {on['max_mm']:.2f} mm; "
-                 f"model off RMS {off['rms_mm']:.2f} mm, max {off['max_mm']:.2f} mm")
-    needed = k.get("needed_poses")
-    lines.append("  poses the model needs: "
-                 + (f"{needed}" if needed is not None else "more than looked at")
-                 + f" ({k['needed_rule']})")
+    lines += ["  " + ln for ln in planned_touch_error_lines(plan_figures(k))]
     if travel_s is not None:
         lines.append(f"moveJ travel (estimate): {travel_s:.1f} s, "
                      f"{k['travel_ratio']:.2f}x the model-off plan's "

@@ -120,3 +120,22 @@ def touch_error_lines(block: dict | None) -> list[str]:
                      f"{_mm(u.get('max'))} mm")
         lines.append(f"  correction unavailable: {block.get('correction_unavailable')}")
     return lines
+
+
+def planned_touch_error_lines(figures: dict | None) -> list[str]:
+    """What a plan made for the kinematic error model predicts, in words: the touch-error
+    1-sigma over the task volume with the model on and off (RMS and max, mm) and the
+    poses the model needs (``figures``: :func:`planner.kinematic_plan.plan_figures`).
+    The same lines in ``handeye plan``, the report and (in JavaScript) the dashboard."""
+    if not figures or "touch_error_mm_1sigma" not in figures:
+        return []
+    on = figures["touch_error_mm_1sigma"]["model_on"]
+    off = figures["touch_error_mm_1sigma"]["model_off"]
+    needed = figures.get("needed_poses")
+    return [
+        f"predicted touch error 1-sigma over the task volume ({on['task_poses']} poses): "
+        f"model on RMS {on['rms_mm']:.2f} mm, max {on['max_mm']:.2f} mm; "
+        f"model off RMS {off['rms_mm']:.2f} mm, max {off['max_mm']:.2f} mm",
+        "poses the model needs: " + (f"{needed}" if needed is not None else "more than looked at")
+        + f" ({figures.get('needed_rule', '')})",
+    ]

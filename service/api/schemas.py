@@ -147,8 +147,12 @@ class JobResult(_Open):
     checks: dict[str, Any] | None = Field(
         None, description="dry run only: what the dry run checked (true: passed)")
     plan: dict[str, Any] | None = Field(
-        None, description="calibrate: the plan's predicted_sigma and n_poses; dry run: the "
-                          "plan document (as GET /calibrations/{id}/plan)")
+        None, description="calibrate: the plan's predicted_sigma and n_poses and, for a plan "
+                          "made for the kinematic error model, kinematics: its predicted "
+                          "touch error over the task volume (touch_error_mm_1sigma: model_on, "
+                          "model_off: rms_mm, max_mm [mm], task_poses), needed_poses and "
+                          "needed_rule; dry run: the plan document (as GET "
+                          "/calibrations/{id}/plan)")
 
 
 class Progress(_Open):

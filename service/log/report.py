@@ -705,6 +705,7 @@ def report_context(path: str | Path, *, previous: dict | None = None,
         "target": config_doc.get("target") or {},
         "intrinsics": intrinsics_used(log, result, config_doc),
         "approvals": approvals(log, times["started_ns"]),
+        "planned_kinematics": planned_kinematics(log, result),
         "samples": samples,
         "n_bootstrap": sum(r["bootstrap"] for r in samples),
         "events": event_rows(log, times["started_ns"]),
@@ -754,6 +755,32 @@ def touch_error_context(result: dict) -> dict:
         "available": block.get("basis") == "kinematics",
         "map": "data:image/svg+xml;base64," + base64.b64encode(svg).decode("ascii"),
     }}
+
+
+def planned_kinematics(log: RunLog, result: dict | None) -> dict | None:
+    """What the run's plan predicted for the kinematic error model, or None (a plan made
+    without it, no plan, a log from before the figures were logged).
+
+    ``figures``: :func:`planner.kinematic_plan.plan_figures` (the touch-error 1-sigma over
+    the task volume with the model on and off [mm], the poses the model needs), from the
+    result's ``plan.kinematics`` or, for a run that ended before its result (cancelled at
+    the plan's approval), from its ``planned`` step event; ``lines``: the same in words, as
+    ``handeye plan`` prints them; ``n_poses``: the poses the plan has.
+    """
+    from service.touch_error import planned_touch_error_lines
+
+    plan = (result or {}).get("plan") or {}
+    figures, n_poses = plan.get("kinematics"), plan.get("n_poses")
+    if not isinstance(figures, dict):
+        for ev in reversed(log.events):
+            data = ev.get("data") or {}
+            if ev.get("kind") == "step" and isinstance(data.get("kinematics"), dict):
+                figures, n_poses = data["kinematics"], data.get("n_poses")
+                break
+    lines = planned_touch_error_lines(figures if isinstance(figures, dict) else None)
+    if not lines:
+        return None
+    return {"figures": figures, "lines": lines, "n_poses": n_poses}
 
 
 def _drift_verdict(result: dict) -> dict | None:

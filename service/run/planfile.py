@@ -140,6 +140,24 @@ def plan_document(plan: Plan, config: CellConfig, X: Array, Y: Array, source: st
     return doc
 
 
+def result_plan_block(doc: dict) -> dict:
+    """What a run's result keeps of the plan it ran (``result.plan``): the plan's predicted
+    camera 1-sigma (``predicted_sigma``, deg and mm), its pose count and, when it was made
+    for the kinematic error model, what it predicted for it (``kinematics``:
+    :func:`planner.kinematic_plan.plan_figures`, the touch-error 1-sigma with the model on
+    and off [mm] and the poses the model needs).
+
+    ``doc`` is the plan document the run drove (:func:`plan_document`, or a plan file's).
+    """
+    from planner.kinematic_plan import plan_figures
+
+    out = {"predicted_sigma": dict(doc.get("predicted_sigma") or {}),
+           "n_poses": len(doc.get("poses") or [])}
+    if isinstance(doc.get("kinematics"), dict):
+        out["kinematics"] = plan_figures(doc["kinematics"])
+    return out
+
+
 def load_plan_file(path: str | Path) -> dict:
     """Read a plan document; PlanFileError names the file when it is not one."""
     path = Path(path)

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Literal
 import cv2
 import numpy as np
 
+from planner.kinematic_plan import plan_figures
 from planner.kinematics import fk, fk_frames
 from planner.models import get_model
 from planner.motion import check_speed_scale
@@ -62,6 +63,7 @@ from service.run.planfile import (
     plan_from_document,
     plan_guess_errors,
     recheck_plan,
+    result_plan_block,
 )
 from service.run.preflight import controller_items
 from service.run.safestate import decide_safe_state
@@ -475,11 +477,7 @@ class _Run:
             said = (f"; touch error 1-sigma over the task volume {on.rms_mm:.2f} mm RMS with "
                     f"the kinematic model ({off.rms_mm:.2f} mm without)"
                     + (f", the model needs {k.needed_poses} poses" if k.needed_poses else ""))
-            extra["kinematics"] = {"touch_error_rms_mm_model_on": on.rms_mm,
-                                   "touch_error_rms_mm_model_off": off.rms_mm,
-                                   "travel_ratio": k.travel_ratio}
-            if k.needed_poses is not None:
-                extra["kinematics"]["needed_poses"] = int(k.needed_poses)
+            extra["kinematics"] = plan_figures(k.to_dict())
         self.emit("step", f"planned {len(plan.poses)} poses; predicted {predicted.line()}{said}",
                   n_poses=len(plan.poses), predicted_sigma=sig,
                   predicted=predicted.to_json_dict(), **extra)
@@ -782,7 +780,7 @@ class _Run:
             self.set_step("home", "returning home")
             self.move(self.q_home, "home")
             out["mcap_path"] = str(mcap_path)
-            out["plan"] = {"predicted_sigma": plan.predicted_sigma, "n_poses": len(plan.poses)}
+            out["plan"] = result_plan_block(plan_json)
             out["sigma"] = sigma_block(out["uncertainty"], plan.predicted_sigma)
             self.recorder.log_result(out)
             self.emit_result(out)

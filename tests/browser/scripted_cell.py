@@ -2,8 +2,9 @@
 dashboard tests decide when each run ends and what it says, without a simulated arm.
 
 The runner emits what the real runner emits for the dashboard (steps, the plan's predicted
-1-sigma, poses, a line with a server path and one with an API instruction, the result) and
-finishes a run only when the test gives it a permit (:meth:`ScriptedRunner.let_one_finish`).
+1-sigma and, when given, its kinematic figures, poses, a line with a server path and one
+with an API instruction, the result) and finishes a run only when the test gives it a
+permit (:meth:`ScriptedRunner.let_one_finish`).
 """
 
 from __future__ import annotations
@@ -36,10 +37,11 @@ class ScriptedOutcome:
 class ScriptedRunner:
     """``run_calibration``'s signature; every run waits for a permit before it ends."""
 
-    def __init__(self, drift_mm: float = 0.059):
+    def __init__(self, drift_mm: float = 0.059, plan_kinematics: dict | None = None):
         self.permits = threading.Semaphore(0)
         self.started = threading.Event()
         self.drift_mm = drift_mm
+        self.plan_kinematics = plan_kinematics  # the planned event's data.kinematics, if any
 
     def let_one_finish(self) -> None:
         self.permits.release()
@@ -61,9 +63,12 @@ class ScriptedRunner:
                        {"step": "plan"}))
         predicted = predicted_figures(PREDICTED, arm.absolute_accuracy_mm,
                                       arm.absolute_accuracy_deg)
+        planned = {"step": "plan", "n_poses": N_POSES, "predicted_sigma": PREDICTED,
+                   "predicted": predicted.to_json_dict()}
+        if self.plan_kinematics is not None:
+            planned["kinematics"] = self.plan_kinematics
         on_event(Event("step", f"planned {N_POSES} poses; predicted {predicted.line()}",
-                       {"step": "plan", "n_poses": N_POSES, "predicted_sigma": PREDICTED,
-                        "predicted": predicted.to_json_dict()}))
+                       planned))
         on_event(Event("pose", f"pose 1 of {N_POSES}",
                        {"step": "capture", "pose": 1, "n_poses": N_POSES}))
         self.started.set()

@@ -178,6 +178,8 @@ function resetRunView(job) {
   $("plan-preview").removeAttribute("src");
   $("plan-info").hidden = true;
   $("plan-info").textContent = "";
+  $("plan-kinematics").hidden = true;
+  $("plan-kinematics").innerHTML = "";
   $("result").hidden = true;
   $("progress").hidden = true;
   $("pr-step").textContent = "–";
@@ -205,6 +207,30 @@ function showPlan(d) {
   $("plan-info").textContent = `the plan: ${d.n_poses} poses; predicted statistical 1-sigma ` +
     `${s.translation_mm_1sigma.toFixed(3)} mm, ${s.rotation_deg_1sigma.toFixed(4)} deg; ` +
     `including the arm's declared accuracy ${a.translation_mm_1sigma.toFixed(3)} mm, ${a.rotation_deg_1sigma.toFixed(4)} deg`;
+  showPlanKinematics(d.kinematics);
+}
+
+function planKinematicsLines(k) {
+  // a plan made for the kinematic error model (the planned event's data.kinematics): the
+  // same words as `handeye plan` and the report (service.touch_error.planned_touch_error_lines)
+  const t = k.touch_error_mm_1sigma, on = t.model_on, off = t.model_off;
+  const needed = k.needed_poses === undefined || k.needed_poses === null ? "more than looked at" : `${k.needed_poses}`;
+  return [`predicted touch error 1-sigma over the task volume (${on.task_poses} poses): ` +
+            `model on RMS ${on.rms_mm.toFixed(2)} mm, max ${on.max_mm.toFixed(2)} mm; ` +
+            `model off RMS ${off.rms_mm.toFixed(2)} mm, max ${off.max_mm.toFixed(2)} mm`,
+          `poses the model needs: ${needed} (${k.needed_rule || ""})`];
+}
+
+function showPlanKinematics(k) {
+  const box = $("plan-kinematics");
+  box.innerHTML = "";
+  box.hidden = !(k && k.touch_error_mm_1sigma);
+  if (box.hidden) return;
+  for (const line of planKinematicsLines(k)) {
+    const li = document.createElement("li");
+    li.textContent = line;
+    box.appendChild(li);
+  }
 }
 
 function operatorText(text) {
