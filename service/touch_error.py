@@ -12,6 +12,12 @@ import numpy as np
 
 from solver.problem import HandEyeProblem
 
+TOUCH_ERROR_SCHEMA = "handeye-touch-error/1"
+TOUCH_ERROR_SCHEMA_VERSION = 1
+"""The version of the result JSON's ``touch_error`` block (its keys and their meaning,
+docs/dataset-format.md), as ``kinematics`` carries ``handeye-kinematics/1``. A block
+without ``schema`` was written before the field was added and is version 1."""
+
 
 def _none_for_nan(grid) -> list[list[float | None]]:
     """A 2-D grid as nested lists, NaN (not reached) as None."""
@@ -73,6 +79,8 @@ def touch_error_json(m, task, task_from: str, correction_unavailable: str | None
     (``task_from``: ``given`` or ``samples``; ``correction_unavailable``: why, or None)."""
     summary = m.summary()
     return {
+        "schema": TOUCH_ERROR_SCHEMA,
+        "schema_version": TOUCH_ERROR_SCHEMA_VERSION,
         "basis": m.basis,
         "task": task.to_dict(),
         "task_from": task_from,

@@ -115,6 +115,113 @@ NOISE_DESCRIPTION = (
     + "; ".join(f"{k}: {v}" for k, v in NOISE_KEYS.items()))
 
 
+# --- the result's versioned blocks: kinematics (handeye-kinematics/1) and touch_error
+# (handeye-touch-error/1), docs/dataset-format.md. Numbers are null where not finite.
+Number = float | None
+FiniteList = list[float | None]
+
+
+class KinematicParameter(_Open):
+    value: Number = Field(description="the estimate (0 when the model was not used) "
+                                      "[rad, m, rad/(N m)]")
+    sigma: Number = Field(description="its 1-sigma, same unit")
+
+
+class NamedReason(_Open):
+    name: str
+    reason: str
+
+
+class Correlations(_Open):
+    names: list[str] = Field(description="the estimated parameters, in matrix order")
+    matrix: list[FiniteList] = Field(description="their correlation matrix (-1..1)")
+
+
+class TaskVolumeOut(_Open):
+    box_min_m: FiniteList = Field(description="the box's low corner in the base frame [m]")
+    box_max_m: FiniteList = Field(description="its high corner [m]")
+    tool_rotvecs: list[FiniteList] = Field(
+        description="flange orientations used there, UR rotation vectors [rad]")
+    tcp_m: FiniteList = Field(description="the tool tip in the flange frame [m]")
+
+
+class TouchFigures(_Open):
+    rms: Number = Field(description="RMS over the points within reach [mm]")
+    max: Number = Field(description="largest over them [mm]")
+    points: int | None = Field(None, description="points within reach")
+
+
+class KinematicsBlock(_Open):
+    """The result's ``kinematics`` block (``handeye-kinematics/1``): the arm's kinematic error
+    model estimated with the two poses. A block without ``schema`` was written before the
+    field and is version 1."""
+
+    schema_: Literal["handeye-kinematics/1"] | None = Field(
+        None, alias="schema", description="this block's schema; absent: written before it, "
+                                          "version 1")
+    schema_version: Literal[1] | None = Field(
+        None, description="its version: a reader refuses a later one, naming the key")
+    mode: Literal["auto", "on", "off"] | None = Field(None, description="solve.kinematics")
+    used: bool = Field(description="the model was used (the result's camera pose is the "
+                                   "task-volume one and commands can be corrected)")
+    reason: str | None = Field(None, description="why it was used or not")
+    likelihood_ratio: Number = Field(None, description="the test against the controller's "
+                                                       "kinematics")
+    dof: int | None = None
+    p_value: Number = None
+    arm: dict[str, Any] = Field(description="the controller's kinematics the model is relative "
+                                            "to: DH a_m, d_m, alpha_rad, theta_rad, link masses "
+                                            "and centres, payload")
+    T_base_camera: Matrix4 | None = _matrix_field(
+        "eye_to_hand: the camera in the physical arm's base")
+    T_flange_target: Matrix4 | None = _matrix_field("eye_to_hand: the target on the flange")
+    T_flange_camera: Matrix4 | None = _matrix_field(
+        "eye_in_hand: the camera on the physical arm's flange")
+    T_base_target: Matrix4 | None = _matrix_field("eye_in_hand: the target in the base")
+    parameters: dict[str, KinematicParameter] = Field(
+        description="the estimated parameters by name (q_offset_j*, link*_*, flange_*, "
+                    "compliance_j*)")
+    held: list[NamedReason] = Field(description="the parameters held at zero, and why")
+    correlations: Correlations | None = None
+    noise: dict[str, Number] | None = Field(
+        None, description="the noise scales estimated with the model (pixel_px, "
+                          "robot_rotation_deg, robot_translation_mm)")
+    task: TaskVolumeOut | None = Field(None, description="the working volume (when used)")
+    task_from: Literal["given", "samples"] | None = None
+    predicted_touch_error_mm: dict[str, Number | int] | None = Field(
+        None, description="rms, max [mm] over the fit's task poses (poses) with the top-level "
+                          "camera pose and no correction")
+
+
+class TouchErrorBlock(_Open):
+    """The result's ``touch_error`` block (``handeye-touch-error/1``): the predicted touch error
+    over the working volume. A block without ``schema`` was written before the field and is
+    version 1."""
+
+    schema_: Literal["handeye-touch-error/1"] | None = Field(
+        None, alias="schema", description="this block's schema; absent: written before it, "
+                                          "version 1")
+    schema_version: Literal[1] | None = Field(None, description="its version")
+    basis: Literal["kinematics", "transform_only"] = Field(
+        description="kinematics: from a used kinematics estimate; transform_only: the arm "
+                    "taken as the controller's model")
+    task: TaskVolumeOut
+    task_from: Literal["given", "samples"]
+    uncorrected: TouchFigures = Field(description="with the top-level camera pose, no "
+                                                  "correction [mm]")
+    corrected: TouchFigures | None = Field(description="through the corrected arm (handeye "
+                                                       "correct) [mm]; null: transform_only")
+    systematic: TouchFigures | None = Field(
+        None, description="kinematics: the systematic part of uncorrected [mm]")
+    correction_unavailable: str | None = Field(description="null, or why commands cannot go "
+                                                           "through a corrected arm")
+    grid: dict[str, FiniteList] = Field(description="x_m, y_m, z_m: the grid's axes [m, base]")
+    top_view_uncorrected_mm: list[FiniteList] = Field(
+        description="rows over y_m, columns over x_m: the largest error over the heights "
+                    "[mm] (null where out of reach)")
+    top_view_corrected_mm: list[FiniteList] | None = Field(description="the same, corrected")
+
+
 class JobResult(_Open):
     """A run's result: the solved transforms (calibrate, verify), or the checks and plan of a
     dry run. ``T_base_camera`` and ``T_flange_target`` for ``eye_to_hand``,
@@ -135,14 +242,13 @@ class JobResult(_Open):
     samples_used: list[int] | None = Field(None, description="indices of the samples solved")
     formats: dict[str, Any] | None = Field(
         None, description="the camera pose in every format (as in GET /transform)")
-    kinematics: dict[str, Any] | None = Field(
+    kinematics: KinematicsBlock | None = Field(
         None, description="with joints and solve.kinematics not off: the arm's kinematic "
                           "error model (schema handeye-kinematics/1; docs/dataset-format.md)")
-    touch_error: dict[str, Any] | None = Field(
-        None, description="the predicted touch error over the working volume [mm]: "
-                          "uncorrected and corrected {rms, max, points}, basis kinematics or "
-                          "transform_only, correction_unavailable, the grid [m] and its top "
-                          "view (GET /calibrations/{id}/touch-error.svg draws it)")
+    touch_error: TouchErrorBlock | None = Field(
+        None, description="the predicted touch error over the working volume (schema "
+                          "handeye-touch-error/1; GET /calibrations/{id}/touch-error.svg "
+                          "draws its top view)")
     dry_run: bool | None = Field(None, description="dry run only: true")
     checks: dict[str, Any] | None = Field(
         None, description="dry run only: what the dry run checked (true: passed)")

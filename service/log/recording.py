@@ -254,6 +254,32 @@ RESULT_SCHEMA: dict[str, Any] = {
         },
         "method": {"type": "string"},
         "accepted": {"type": "boolean", "description": "whether the acceptance limits held"},
+        # the versioned blocks (docs/dataset-format.md): their versions and choices here, the
+        # whole of each in the API's schema (service.api.schemas.KinematicsBlock,
+        # TouchErrorBlock); their numbers may be null (not finite), which Foxglove's schemas
+        # cannot say
+        "kinematics": {
+            "type": "object",
+            "description": "the arm's kinematic error model (handeye-kinematics/1)",
+            "properties": {
+                "schema": {"type": "string", "description": "handeye-kinematics/1"},
+                "schema_version": {"type": "integer", "description": "1"},
+                "mode": {"type": "string", "description": "solve.kinematics: auto, on, off"},
+                "used": {"type": "boolean", "description": "the model was used"},
+                "reason": {"type": "string", "description": "why it was used or not"},
+            },
+        },
+        "touch_error": {
+            "type": "object",
+            "description": "the predicted touch error over the working volume "
+                           "(handeye-touch-error/1)",
+            "properties": {
+                "schema": {"type": "string", "description": "handeye-touch-error/1"},
+                "schema_version": {"type": "integer", "description": "1"},
+                "basis": {"type": "string", "description": "kinematics or transform_only"},
+                "task_from": {"type": "string", "description": "given or samples"},
+            },
+        },
     },
 }
 

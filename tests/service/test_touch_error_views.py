@@ -188,3 +188,100 @@ def test_a_solves_kinematics_block_carries_its_schema_version(with_kinematics):
     block = with_kinematics["kinematics"]
     assert (block["schema"], block["schema_version"]) == (KINEMATICS_SCHEMA,
                                                           KINEMATICS_SCHEMA_VERSION)
+
+
+def test_a_solves_touch_error_block_carries_its_schema_version(with_kinematics,
+                                                                without_kinematics):
+    from service.touch_error import TOUCH_ERROR_SCHEMA, TOUCH_ERROR_SCHEMA_VERSION
+
+    for out in (with_kinematics, without_kinematics):
+        block = out["touch_error"]
+        assert (block["schema"], block["schema_version"]) == (TOUCH_ERROR_SCHEMA,
+                                                              TOUCH_ERROR_SCHEMA_VERSION)
+
+
+# --- the published schemas describe the versioned blocks ------------------------------------
+
+
+@pytest.fixture(scope="module")
+def served_result_schema(tmp_path_factory, with_kinematics):
+    """The result schema a real served cell publishes (``/openapi.json``'s ``JobResult``),
+    and the result of a job whose runner returned the solve's blocks, as the API serves it."""
+    import httpx
+
+    from tests.api.http_fixtures import ThreadServer, free_loopback_address
+    from tests.api.server_fixtures import Cell, FakeRunner
+
+    host, port = free_loopback_address()
+    cell = Cell(tmp_path_factory.mktemp("schema"), bind_host=host, runner=FakeRunner(
+        result_extra={k: with_kinematics[k] for k in ("kinematics", "touch_error")}))
+    server = ThreadServer(cell.app, host, port).start()
+    try:
+        spec = httpx.get(f"{server.url}/openapi.json", timeout=30).json()
+        r = httpx.post(f"{server.url}/calibrations", json={}, headers=cell.auth, timeout=30)
+        assert r.status_code == 202, r.text
+        cell.jobs.wait(r.json()["id"], timeout_s=10)
+        job = httpx.get(f"{server.url}/calibrations/{r.json()['id']}", headers=cell.auth,
+                        timeout=30)
+        assert job.status_code == 200, job.text
+        return ({"$ref": "#/components/schemas/JobResult", "components": spec["components"]},
+                job.json()["result"])
+    finally:
+        server.stop()
+
+
+def _result_file(tmp_path, out: dict) -> dict:
+    """``out`` written as ``handeye solve --json`` writes it, and read back."""
+    import json
+
+    from service.cli import _dump
+
+    path = tmp_path / "result.json"
+    path.write_text(_dump(out))
+    return json.loads(path.read_text())
+
+
+@pytest.mark.parametrize("which", ["with_kinematics", "without_kinematics"])
+def test_a_result_file_validates_against_the_published_result_schema(
+        tmp_path, request, served_result_schema, which):
+    import jsonschema
+
+    from service.log.recording import RESULT_SCHEMA, json_safe
+
+    schema, _ = served_result_schema
+    doc = _result_file(tmp_path, request.getfixturevalue(which))
+    jsonschema.Draft202012Validator(schema).validate(json_safe(doc))
+    jsonschema.validate(json_safe(doc), RESULT_SCHEMA)  # the run log's /handeye/result
+
+
+def test_the_api_serves_the_blocks_with_their_schema_keys(served_result_schema,
+                                                          with_kinematics):
+    import jsonschema
+
+    schema, result = served_result_schema
+    for key in ("kinematics", "touch_error"):
+        assert result[key]["schema"] == with_kinematics[key]["schema"]
+        assert result[key]["schema_version"] == 1 and "schema_" not in result[key]
+    assert result["kinematics"]["parameters"].keys() == with_kinematics["kinematics"][
+        "parameters"].keys()
+    jsonschema.Draft202012Validator(schema).validate(result)
+
+
+@pytest.mark.parametrize("key, change", [
+    ("kinematics", {"schema_version": 2}),
+    ("touch_error", {"schema_version": 2}),
+    ("touch_error", {"schema": "handeye-touch-error/2"}),
+    ("touch_error", {"basis": "guessed"}),
+    ("kinematics", {"parameters": {"q_offset_j2": {"value": "big", "sigma": 1e-4}}}),
+])
+def test_the_published_schema_refuses_a_block_it_does_not_describe(
+        served_result_schema, with_kinematics, key, change):
+    import jsonschema
+
+    from service.log.recording import json_safe
+
+    schema, _ = served_result_schema
+    doc = json_safe(with_kinematics)
+    doc[key] = {**doc[key], **change}
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.Draft202012Validator(schema).validate(doc)
