@@ -326,6 +326,9 @@ class HealthOut(BaseModel):
         default_factory=list, description="scheduled runs waiting for the robot, first in "
         "line first: each starts as soon as no job drives the robot")
     drift_flagged: bool
+    has_active_transform: bool = Field(
+        description="an accepted calibration is active: GET /transform answers it (false: "
+                    "it answers 404, before the first one is activated)")
     auth_required: bool = Field(description="state changes need the bearer token (always)")
     version: str
 
@@ -735,10 +738,16 @@ def create_app(
             raise HTTPException(404, f"no calibration job {job_id!r}")
         return job
 
+    def active_transform_job(active: dict | None) -> dict | None:
+        """The job of the active transform ``active`` (``store.active()``) when it has a
+        result; None before the first activation (GET /transform is a 404 then)."""
+        job = store.get_job(active["job_id"]) if active else None
+        return job if job is not None and job["result"] else None
+
     def transform_payload() -> dict | None:
         active = store.active()
-        job = store.get_job(active["job_id"]) if active else None
-        if job is None or not job["result"]:
+        job = active_transform_job(active)
+        if job is None or active is None:
             return None
         result = job["result"]
         drift = store.get_meta("last_drift")
@@ -1294,6 +1303,7 @@ def create_app(
             "running_job_id": jobs.active_job_id, "active_job_id": jobs.active_job_id,
             "queued_runs": scheduler.queued_runs(),
             "drift_flagged": bool(store.get_meta("drift_flag")),
+            "has_active_transform": active_transform_job(store.active()) is not None,
             "auth_required": True, "version": version,
         }
 

@@ -293,6 +293,14 @@ def test_health_names_the_running_job_apart_from_the_active_transform(blocked):
     assert props["active_job_id"].get("deprecated") is True
 
 
+def test_health_says_whether_get_transform_has_an_answer(served):
+    assert served.public.get("/health").json()["has_active_transform"] is False
+    assert served.public.get("/transform").status_code == 404
+    run_job(served)  # accepted and activated (api.auto_activate)
+    assert served.public.get("/health").json()["has_active_transform"] is True
+    assert served.public.get("/transform").status_code == 200
+
+
 def test_put_schedule_answers_201_on_create_and_200_on_replace(served):
     r = served.http.put("/schedules/nightly", json={"cron": "0 3 * * *"})
     assert r.status_code == 201 and r.headers["location"] == "/schedules/nightly"

@@ -277,10 +277,9 @@ def test_the_history_lists_the_run(dashboard_run):
 def test_every_image_loads_and_the_page_logs_no_errors(dashboard_run):
     assert dashboard_run["unloaded_images"] == []
     # Chrome logs every 4xx answer to fetch() as an error; these are the API's own
-    # answers the page handles (401 before the token is given, 404 while no
-    # transform is active). Anything else, a script error above all, fails.
-    handled = ("status of 401", "/transform - Failed to load resource: the server responded "
-               "with a status of 404")
+    # answers the page handles (401 before the token is given; /transform is not asked
+    # while none is active, so no 404). Anything else, a script error above all, fails.
+    handled = ("status of 401",)
     errors = [e for e in dashboard_run["console_errors"] if not any(h in e for h in handled)]
     assert errors == []
 

@@ -102,7 +102,6 @@ def test_the_result_shows_the_touch_error_with_and_without_correction_and_its_ma
         assert _figures(seen["lines"], label) == pytest.approx(
             (block[key]["rms"], block[key]["max"]), abs=5e-4)
     assert "given task box" in seen["volume"] and "250 x 400 x 100 mm" in seen["volume"]
-    # (a first calibration's page also logs the 404 of /transform: no active one yet)
     assert not [e for e in seen["errors"] if "touch" in e], seen["errors"]
 
 

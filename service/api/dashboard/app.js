@@ -94,11 +94,12 @@ async function refreshStatus() {
   }
   const live = Date.now() - lastFrameAt < 3000;
   pill("st-camera", live ? "camera: live" : (currentJob ? "camera: waiting" : "camera: idle"), live ? "ok" : "");
-  const tr = await api("/transform");
-  if (tr.ok) {
-    const t = await tr.json();
+  // /health says whether a transform is active: /transform is asked only then (it is a 404
+  // before the first calibration, which the browser would log as a failed request)
+  const t = health && health.has_active_transform ? await fetchTransform() : null;
+  if (t) {
     pill("st-transform", `transform: ${t.name || "active"}, ${age(t.calibrated_at)} old` + (t.drift_flagged ? ", drift!" : ""), t.drift_flagged ? "bad" : "ok");
-  } else if (tr.status === 404) {
+  } else if (health && !health.has_active_transform) {
     pill("st-transform", "transform: none yet", "warn");
   }
   const sr = await api("/schedules");
@@ -108,6 +109,18 @@ async function refreshStatus() {
     pill("st-schedule", list.length ? `next: ${list[0].name} ${new Date(list[0].next_run_at).toLocaleString()}` : "no schedule", "");
     updateScheduleTimes(all);
   }
+}
+
+async function fetchTransform() {
+  const tr = await api("/transform");
+  return tr.ok ? await tr.json() : null;
+}
+
+async function activeTransform() {
+  // the active transform (GET /transform), or null when none is active; asked only when
+  // /health says one is, so a cell without one logs no failed request
+  health = await apiJson("/health");
+  return health.has_active_transform ? fetchTransform() : null;
 }
 
 // --- the service going away and coming back ----------------------------------
@@ -253,8 +266,7 @@ function endBanner(job) {
 async function start(mode) {
   if (health && health.auth_required && !token && !askToken()) return;
   try {
-    const tr = await api("/transform");
-    previousTransform = tr.ok ? await tr.json() : null;
+    previousTransform = await activeTransform();
     const body = { mode };
     if ($("opt-confirm").checked) body.confirm = true;
     const r = await apiJson("/calibrations", { method: "POST", body });
@@ -761,8 +773,8 @@ async function activateJob(job) {
   // replacing the active transform changes what every robot program reads: ask first
   let current = "none";
   try {
-    const tr = await api("/transform");
-    if (tr.ok) { const t = await tr.json(); current = `${t.name || "transform"} of ${new Date(t.calibrated_at).toLocaleString()}`; }
+    const t = await activeTransform();
+    if (t) current = `${t.name || "transform"} of ${new Date(t.calibrated_at).toLocaleString()}`;
   } catch (e) { /* shown as "none" */ }
   const when = job.finished_at ? new Date(job.finished_at).toLocaleString() : job.id;
   if (!window.confirm(`Make the calibration of ${when} the active transform?\n\nIt replaces the active one (${current}); ` +
