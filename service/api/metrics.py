@@ -16,7 +16,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from service.api.jobs import MODES, JobManager
-from service.api.scheduler import Scheduler
+from service.api.scheduler import MAX_QUEUED, Scheduler
 from service.api.store import FINAL_STATES, Store
 from service.config import CellConfig
 
@@ -170,7 +170,9 @@ def render_metrics(store: Store, jobs: JobManager, scheduler: Scheduler,
     skips = sum(s["skips"] for s in schedules)
     out.metric(
         "handeye_schedule_skips_total", "counter",
-        "Scheduled runs skipped because the robot was busy or nothing was active.",
+        f"Scheduled due times that started no run: the queue was full ({MAX_QUEUED} runs "
+        "waiting for the robot), the schedule was still queued from an earlier due time, or "
+        "a verify had nothing active to verify (a busy robot queues the run instead).",
         [({}, float(skips))],
     )
 

@@ -10,6 +10,7 @@ import pytest
 
 from service.api.scheduler import MAX_QUEUED, validate_cron
 
+from .exposition import samples
 from .server_fixtures import Cell, FakeRunner
 
 EVERY_5_MIN = "*/5 * * * *"
@@ -107,6 +108,20 @@ def test_the_queue_is_bounded(line):
     outcomes = {f["name"]: f["outcome"] for f in line.tick(301)}
     assert [outcomes[n] for n in names] == ["queued"] * MAX_QUEUED + ["skipped"]
     assert "queue is full" in line.history(names[-1])[0]["note"]
+
+
+def test_a_skip_for_a_full_queue_is_counted_under_a_help_text_that_names_it(line):
+    line.busy()
+    for k in range(MAX_QUEUED + 1):
+        line.put(f"s{k:02d}")
+    line.tick(301)
+    text = line.client.get("/metrics").text
+    assert samples(text)["handeye_schedule_skips_total"] == 1
+    [help_line] = [ln for ln in text.splitlines()
+                   if ln.startswith("# HELP handeye_schedule_skips_total ")]
+    # every reason the scheduler skips a due time for
+    for reason in ("queue was full", "still queued", "nothing active to verify"):
+        assert reason in help_line, help_line
 
 
 def test_two_schedules_due_in_the_same_minute_both_run_one_after_the_other(line):
