@@ -141,3 +141,45 @@ tests:
             exp_annotations:
               summary: "cell a: 2 runs not archived for 1 h"
               description: "Cell a has had runs waiting for upload to the archive for an hour (2 now). Check the archive's credentials and reachability in the service's log."
+
+  - name: a handeye target down for 5 minutes fires whatever its job is named; other targets do not
+    interval: 1m
+    input_series:
+      # a cell under the user's job name: down from 1m, back at 9m
+      - series: 'up{app="handeye",job="robot-cells",instance="a:8000"}'
+        values: '1 0x7 1 1'
+      # another name for the job: down for good from 2m
+      - series: 'up{app="handeye",job="line-2",instance="b:8000"}'
+        values: '1 1 0x8'
+      # down for 3 minutes only: no alert
+      - series: 'up{app="handeye",job="robot-cells",instance="c:8000"}'
+        values: '1 0 0 0 1x6'
+      # not a handeye target (no app="handeye"): never, however long it is down
+      - series: 'up{job="node",instance="n:9100"}'
+        values: '0x9'
+    alert_rule_test:
+      - eval_time: 5m
+        alertname: HandeyeScrapeDown
+        exp_alerts: []
+      - eval_time: 6m
+        alertname: HandeyeScrapeDown
+        exp_alerts:
+          - exp_labels:
+              severity: critical
+              app: handeye
+              job: robot-cells
+              instance: a:8000
+            exp_annotations:
+              summary: "handeye target a:8000 (job robot-cells) is down"
+              description: "Prometheus has not scraped the handeye service at a:8000 (scrape job robot-cells) for 5 minutes, so none of its other alerts can fire. Check that the service runs and answers GET /metrics from Prometheus's host, and the scrape's token where reads need one (the target page of Prometheus shows the scrape's error)."
+      - eval_time: 9m
+        alertname: HandeyeScrapeDown
+        exp_alerts:
+          - exp_labels:
+              severity: critical
+              app: handeye
+              job: line-2
+              instance: b:8000
+            exp_annotations:
+              summary: "handeye target b:8000 (job line-2) is down"
+              description: "Prometheus has not scraped the handeye service at b:8000 (scrape job line-2) for 5 minutes, so none of its other alerts can fire. Check that the service runs and answers GET /metrics from Prometheus's host, and the scrape's token where reads need one (the target page of Prometheus shows the scrape's error)."

@@ -4,8 +4,12 @@
 # sample carries `cell_id` (the config's cell.id, "default" when unset), so each alert
 # names its cell. The limits come from the service itself where it has them: the drift
 # thresholds are the config's api.verify.drift_threshold_mm / _deg, exported as gauges.
-# The only numbers here are alerting policy: how late a verify may start (1 h) and how
-# long the archive may keep a backlog (1 h). The unit tests beside this file
+# The only numbers here are alerting policy: how late a verify may start (1 h), how
+# long the archive may keep a backlog (1 h) and how long a cell may go unscraped (5 min).
+# A cell that cannot be scraped has no handeye_* series at all, so HandeyeScrapeDown reads
+# Prometheus's own `up`: it finds handeye's targets by the target label app="handeye" that
+# their scrape config sets (prometheus-scrape.example.yml), whatever the job is named. The
+# unit tests beside this file
 # (handeye-alerts.test.yml) fire and do not fire each alert: `promtool test rules`.
 groups:
   - name: handeye
@@ -71,3 +75,20 @@ groups:
             Cell {{ $labels.cell_id }} has had runs waiting for upload to the archive for
             an hour ({{ $value }} now). Check the archive's credentials and reachability
             in the service's log.
+      - alert: HandeyeScrapeDown
+        # Prometheus has not scraped a handeye target for 5 minutes: the service is down
+        # or unreachable, or refuses the scrape (a wrong token). Any job name: the targets
+        # carry app="handeye" from their scrape config; `up` has no cell_id, so the alert
+        # names the target (instance) and its job
+        expr: up{app="handeye"} == 0
+        for: 5m
+        labels:
+          severity: critical
+        annotations:
+          summary: "handeye target {{ $labels.instance }} (job {{ $labels.job }}) is down"
+          description: >-
+            Prometheus has not scraped the handeye service at {{ $labels.instance }}
+            (scrape job {{ $labels.job }}) for 5 minutes, so none of its other alerts can
+            fire. Check that the service runs and answers GET /metrics from Prometheus's
+            host, and the scrape's token where reads need one (the target page of
+            Prometheus shows the scrape's error).

@@ -22,12 +22,17 @@ from .server_fixtures import ROOT, Cell
 MONITORING = ROOT / "configs" / "monitoring"
 RULES = MONITORING / "handeye-alerts.yml"
 RULE_TESTS = MONITORING / "handeye-alerts.test.yml"
+SCRAPE_EXAMPLE = MONITORING / "prometheus-scrape.example.yml"
 DASHBOARD = MONITORING / "grafana-dashboard.json"
 CELL_ID = "line-2.cell-9"
 # served only where an archive is configured (absent here: the test config has none)
 ARCHIVE_METRICS = {"handeye_archive_backlog_runs"}
 ALERTS = {"HandeyeDriftTranslationOverLimit", "HandeyeDriftRotationOverLimit",
-          "HandeyeVerifyOverdue", "HandeyeLastRunFailed", "HandeyeArchiveBacklog"}
+          "HandeyeVerifyOverdue", "HandeyeLastRunFailed", "HandeyeArchiveBacklog",
+          "HandeyeScrapeDown"}
+# Prometheus's own series about a scrape (no handeye_* series exist when it fails)
+SCRAPE_SERIES = re.compile(r"\bup\s*\{([^}]*)\}")
+TARGET_LABEL = ("app", "handeye")  # the target label the scrape config sets on handeye targets
 
 SELECTOR = re.compile(r"\b(handeye_[a-z0-9_]+)\b\s*(\{[^}]*\})?")
 MATCHER = re.compile(r'([a-zA-Z_][a-zA-Z0-9_]*)\s*(=~|!~|!=|=)\s*"([^"]*)"')
@@ -132,6 +137,23 @@ def test_the_drift_alerts_compare_with_the_exported_thresholds_not_a_number():
         "handeye_last_drift_deg", ">", "handeye_drift_threshold_deg"]
 
 
+def test_the_scrape_alert_finds_handeye_targets_by_their_target_label_not_the_job_name():
+    [rule] = [r for r in rules() if r["alert"] == "HandeyeScrapeDown"]
+    [matchers] = SCRAPE_SERIES.findall(rule["expr"])
+    assert MATCHER.findall(matchers) == [(TARGET_LABEL[0], "=", TARGET_LABEL[1])]
+    # the job name is the user's: no rule matches on it
+    assert [r["alert"] for r in rules() if re.search(r"\bjob\s*(=~|!~|!=|=)", r["expr"])] == []
+
+
+def test_the_example_scrape_config_passes_promtool_and_labels_every_target(promtool):
+    r = run_promtool(promtool, "check", "config", str(SCRAPE_EXAMPLE))
+    assert r.returncode == 0, r.stdout + r.stderr
+    jobs = yaml.safe_load(SCRAPE_EXAMPLE.read_text())["scrape_configs"]
+    groups = [g for job in jobs for g in job["static_configs"]]
+    assert groups and all(g["labels"][TARGET_LABEL[0]] == TARGET_LABEL[1] for g in groups)
+    assert not any("cell_id" in g["labels"] for g in groups)  # it would rename the samples'
+
+
 def test_the_archive_alert_uses_the_archives_gauge():
     [rule] = [r for r in rules() if r["alert"] == "HandeyeArchiveBacklog"]
     assert {name for name, _ in selectors(rule["expr"])} == ARCHIVE_METRICS
@@ -175,9 +197,14 @@ def test_every_served_sample_carries_the_cell_id(served):
     assert {s.labels.get("cell_id") for got in served.values() for s in got} == {CELL_ID}
 
 
+def handeye_rules() -> list[dict]:
+    """The rules on the service's own metrics (not on Prometheus's scrape series)."""
+    return [r for r in rules() if not SCRAPE_SERIES.search(r["expr"])]
+
+
 def test_every_metric_and_label_the_rules_use_is_served(served):
     problems = []
-    for r in rules():
+    for r in handeye_rules():
         used = set(TEMPLATE_LABEL.findall(json.dumps(r.get("annotations", {}))))
         problems += [f"{r['alert']}: {p}" for p in check_served(r["expr"], served, used)]
     assert problems == []
