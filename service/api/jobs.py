@@ -34,6 +34,10 @@ log = logging.getLogger("handeye.jobs")
 
 Runner = Callable[..., Any]
 MODES = ("calibrate", "verify", "dry_run")
+VERIFY_DROPS = ("accepted", "why", "acceptance", "formats")
+"""Keys a verify's result does not keep: it is judged by its drift only (no acceptance), and
+its camera pose is a measurement of the active transform's drift, not one to paste into a
+robot program (no ``formats``, the paste-ready forms a calibration's result carries)."""
 INTERRUPTED_REASON = "service stopped during the run"
 MANUAL = "manual"  # the trigger of a run an operator or client started (POST /calibrations)
 
@@ -464,7 +468,7 @@ class JobManager:
         if mm is None or deg is None:
             result["verdict"] = drift_verdict(None, None, verify.drift_threshold_mm,
                                               verify.drift_threshold_deg)
-            for key in ("accepted", "why", "acceptance"):
+            for key in VERIFY_DROPS:
                 result.pop(key, None)
             return False, "the verify run reported no drift figure"
         verdict = drift_verdict(mm, deg, verify.drift_threshold_mm, verify.drift_threshold_deg)
@@ -476,7 +480,7 @@ class JobManager:
         drift["exceeded"] = exceeded
         result["drift"] = drift
         result["verdict"] = verdict
-        for key in ("accepted", "why", "acceptance"):  # a verify is judged by its drift only
+        for key in VERIFY_DROPS:
             result.pop(key, None)
         figures = (
             f"drift of the active transform {mm:.3f} mm, {deg:.4f} deg"

@@ -241,7 +241,9 @@ class JobResult(_Open):
     drift: Drift | None = Field(None, description="verify only: drift of the active transform")
     samples_used: list[int] | None = Field(None, description="indices of the samples solved")
     formats: dict[str, Any] | None = Field(
-        None, description="the camera pose in every format (as in GET /transform)")
+        None, description="calibrate: the camera pose in every format (as in GET "
+                          "/transform); a verify has none: its pose measures the drift and is "
+                          "not for a robot program")
     kinematics: KinematicsBlock | None = Field(
         None, description="with joints and solve.kinematics not off: the arm's kinematic "
                           "error model (schema handeye-kinematics/1; docs/dataset-format.md)")

@@ -637,7 +637,8 @@ class _Run:
             out["why"] = why
             out["verdict"] = acceptance_verdict(ok, why)
         out["ros_frames"] = ros_frames_from_config(self.config).to_dict()
-        out["formats"] = transform_formats(out)
+        if self.options.mode != "verify":  # a verify's pose measures drift, it is not to paste
+            out["formats"] = transform_formats(out)
         x_name, y_name = unknown_names(self.config.setup)
         truth = self.config.truth()
         if truth is not None:

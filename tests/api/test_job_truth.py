@@ -32,6 +32,15 @@ def test_a_verify_result_carries_a_drift_verdict_and_no_acceptance(tmp_path):
     }
 
 
+def test_a_verify_result_has_no_paste_ready_formats_a_calibrations_has(tmp_path):
+    cell = _calibrated(tmp_path, FakeRunner(drift=(0.059, 0.007)))
+    calibration, verify = cell.client.get("/calibrations").json()["items"][0], cell.run(
+        {"mode": "verify"})
+    assert "formats" in calibration["result"]
+    assert "formats" not in verify["result"]
+    assert "drift" in verify["result"] and "T_base_camera" in verify["result"]
+
+
 def test_a_verify_beyond_its_limits_says_they_are_exceeded(tmp_path):
     cell = _calibrated(tmp_path, FakeRunner(drift=(2.5, 0.007)))
     verdict = cell.run({"mode": "verify"})["result"]["verdict"]

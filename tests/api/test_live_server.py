@@ -172,6 +172,7 @@ def test_verify_run_measures_the_drift_of_the_active_transform(calibrated):
     assert drift["rotation_deg"] <= verify.drift_threshold_deg
     assert drift["exceeded"] is False
     assert "accepted" not in job["result"], "a verify is judged by its drift only"
+    assert "formats" not in job["result"], "a verify's pose is not one to paste"
     assert job["result"]["verdict"]["kind"] == "drift"
     assert job["result"]["verdict"]["within_limits"] is True
     result_event = [d for k, d in events if k == "result"][-1]
