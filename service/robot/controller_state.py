@@ -50,7 +50,11 @@ class ControllerState:
     payload_kg : float
     payload_cog_m : list of 3 float
     tcp_offset : list of 6 float or None
-        The active TCP (UR pose, m / rad) when known.
+        The TCP (UR pose, m / rad) when known; handeye only reads it.
+    tcp_offset_read : bool
+        True: the controller's TCP offset as it reports it (a connection with control);
+        False: implied by the controller's TCP pose and ``robot.model``'s kinematics (a
+        read-only connection cannot read the offset).
     """
 
     remote_control: bool | None
@@ -64,6 +68,7 @@ class ControllerState:
     payload_kg: float
     payload_cog_m: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     tcp_offset: list[float] | None = None
+    tcp_offset_read: bool = True
 
     @property
     def robot_mode_name(self) -> str:
@@ -250,20 +255,28 @@ def _payload(
 
 
 def _tcp(st: ControllerState) -> Item:
+    """The TCP the controller reports (or, read only, the one its TCP pose implies under
+    ``robot.model``): handeye computes the flange pose from it and never sets it (the
+    pendant's installation does)."""
     if st.tcp_offset is None:
-        return Item("TCP", "warn", "the active TCP is not known",
-                    "check the active TCP on the pendant")
+        return Item("TCP", "warn", "the controller did not report its TCP (read only: handeye "
+                    "never sets it)", "check the TCP selected on the pendant")
     dist = sum(x * x for x in st.tcp_offset[:3]) ** 0.5
+    reported = (f"the controller reports TCP {_fmt(st.tcp_offset)} (read only)"
+                if st.tcp_offset_read else
+                f"TCP {_fmt(st.tcp_offset)} from the TCP pose the controller reports and "
+                "robot.model's kinematics (read only: this connection cannot read the TCP "
+                "offset)")
     if dist > TCP_PLAUSIBLE_M:
-        return Item("TCP", "fail", f"active TCP {_fmt(st.tcp_offset)} is {dist:.2f} m from "
-                    "the flange", "select the right TCP in the installation")
+        return Item("TCP", "fail", f"{reported}, {dist:.2f} m from the flange",
+                    "select the right TCP in the installation")
     if dist > TCP_LONG_M:
-        return Item("TCP", "warn", f"active TCP {_fmt(st.tcp_offset)} is {dist:.2f} m from the "
-                    "flange, longer than most tools",
-                    "check the active TCP on the pendant, and robot.model (with the wrong arm "
-                    "model the flange pose looks like a long TCP)")
-    return Item("TCP", "pass", f"active TCP {_fmt(st.tcp_offset)}; flange poses are computed "
-                "from it, it is never changed")
+        return Item("TCP", "warn", f"{reported}, {dist:.2f} m from the flange, longer than "
+                    "most tools",
+                    "check the TCP selected on the pendant, and robot.model (with the wrong "
+                    "arm model the flange pose looks like a long TCP)")
+    return Item("TCP", "pass", f"{reported}: flange poses are computed from it, handeye never "
+                "changes it")
 
 
 def _fmt(v: list[float]) -> str:

@@ -597,6 +597,7 @@ class URRobot(Robot):
             worker.kill()
             raise
         state.tcp_offset = self.tcp_offset
+        state.tcp_offset_read = not self.read_only
         self.connect_state = state
         self._T_flange_tcp = pose_to_transform(self.tcp_offset)
         self._worker = worker
@@ -724,6 +725,7 @@ class URRobot(Robot):
 
         state = ControllerState(**self._retrying(lambda: self._call("controller_state")))
         state.tcp_offset = self.tcp_offset
+        state.tcp_offset_read = not self.read_only
         return state
 
     def identity(self) -> dict[str, str]:

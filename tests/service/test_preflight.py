@@ -9,6 +9,7 @@ home view and OpenCV detects the target.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -150,6 +151,33 @@ def test_a_wrong_arm_model_fails_and_names_the_arm_the_controller_looks_like(tmp
     assert "the controller looks like a ur5e" in item["message"]
     assert "robot.model: ur5e" in item["fix"]
     assert items["TCP"]["status"] == "warn"  # the wrong model's 0.23 m "TCP"
+
+
+def test_the_checks_tcp_item_says_where_its_tcp_comes_from_and_that_it_is_only_read(
+        tmp_path, capsys):
+    """``handeye check`` (and the dashboard's cell check) connects read only: the TCP it shows
+    is implied by the controller's TCP pose, not an "active TCP" handeye set or read."""
+    _, items = _check(_config(tmp_path), capsys)
+    tcp = items["TCP"]
+    assert tcp["status"] == "pass", tcp
+    assert re.match(r"TCP \[[-0., ]+\] from the TCP pose the controller reports and "
+                    r"robot\.model's kinematics \(read only", tcp["message"]), tcp["message"]
+    assert "active" not in tcp["message"]
+
+
+@pytest.mark.parametrize(("read", "start"), [
+    (True, "the controller reports TCP [0.000, 0.000, 0.150"),
+    (False, "TCP [0.000, 0.000, 0.150, 0.000, 0.000, 0.000] from the TCP pose the controller "
+            "reports"),
+])
+def test_the_tcp_item_names_a_read_offset_and_an_implied_one_apart(read, start):
+    from service.robot.controller_state import ControllerState, readiness
+
+    state = ControllerState(True, 7, 1, 1, 0, 0, "STOPPED", 1.0, 0.5,
+                            tcp_offset=[0.0, 0.0, 0.15, 0.0, 0.0, 0.0], tcp_offset_read=read)
+    [tcp] = [i for i in readiness(state) if i.name == "TCP"]
+    assert tcp.status == "pass" and tcp.message.startswith(start), tcp.message
+    assert "read only" in tcp.message and "active" not in tcp.message
 
 
 def test_the_right_arm_model_passes_within_a_few_millimetres(tmp_path, capsys):
