@@ -1,6 +1,8 @@
 """``handeye teach``: record home (and the workspace box) by moving the arm there.
 
-The arm is put in freedrive (``ur_rtde``'s ``teachMode``; the controller's
+Before the arm may move, the configured ``robot.model`` is checked against the pose the
+controller reports, as every run does (:func:`check_arm_model_for_teaching`). Then the
+arm is put in freedrive (``ur_rtde``'s ``teachMode``; the controller's
 state is read back: "freedrive is on" is said only when it reports teach mode on,
 else the prompt says it was requested and to hold the pendant's freedrive button), or the
 operator jogs it from the pendant (``--pendant``: a read-only connection, RTDE
@@ -254,6 +256,33 @@ def connect_for_teaching(config: CellConfig, read_only: bool = False):
     return robot, sim
 
 
+def check_arm_model_for_teaching(robot, config: CellConfig, where: str) -> str | None:
+    """The arm-model check every path that moves the arm makes first
+    (:func:`service.robot.arm_model.check_arm_model`, the ``arm model`` item of
+    ``handeye check`` and of a run), before teaching lets the arm move: a wrong ``robot.model``
+    would be written into the taught config, and every safety check and plan of it made
+    for an arm that is not there.
+
+    Returns the warning to show when the check cannot decide (a read-only connection:
+    the TCP offset is not known), else None; a robot without a controller (the
+    in-process simulated one) is not checked.
+
+    Raises
+    ------
+    TeachError : the configured model does not fit the controller's pose (one line naming
+        ``where``, the config file, and ``robot.model``), before freedrive is asked for.
+    """
+    from service.robot.arm_model import check_arm_model
+
+    if getattr(robot, "connect_state", None) is None:
+        return None
+    q, T_base_tcp, T_flange_tcp = robot.reported_pose()
+    item = check_arm_model(config.robot.model, q, T_base_tcp, T_flange_tcp).item()
+    if item.failed:
+        raise TeachError(f"{where}: {item.message} -> {item.fix}; nothing was taught")
+    return item.line() if item.status == "warn" else None
+
+
 def _open_camera(config: CellConfig, sim, robot):
     """The cell's camera, or None and why it cannot be opened."""
     from service.run.drivers import make_camera
@@ -304,6 +333,9 @@ def teach_cli(
     robot, sim = connect_for_teaching(config, read_only=not freedrive)
     camera = None
     try:
+        doubt = check_arm_model_for_teaching(robot, config, str(config_path))
+        if doubt:
+            warn(doubt)
         camera, why = _open_camera(config, sim, robot)
         if camera is None:
             warn(f"the camera cannot be opened, so home is recorded without checking that it "

@@ -75,6 +75,27 @@ def test_teach_records_home_and_the_box_by_freedrive_into_a_new_file(tmp_path, c
     assert out.read_text().count("\n") == original.count("\n")
 
 
+def test_teach_refuses_a_robot_model_the_controller_is_not_before_freedrive(tmp_path, capsys):
+    """The config says UR10e, the simulated controller is a UR5e: one line naming the file
+    and robot.model, exit 2, no prompt, no freedrive, nothing written."""
+    path, host = _config(tmp_path)
+    doc = yaml.safe_load(path.read_text())
+    doc["robot"]["model"] = "ur10e"
+    doc["sim"]["model"] = "ur5e"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    out = tmp_path / "taught.yaml"
+    prompts = []
+    with pytest.raises(TeachError) as err:
+        teach_cli(path, out, read_line=lambda prompt: prompts.append(prompt) or "\n")
+    message = str(err.value)
+    assert message.startswith(f"{path}: robot.model ur10e: FK of the reported joints is ")
+    assert "the controller looks like a ur5e" in message and "set robot.model: ur5e" in message
+    assert "\n" not in message
+    assert prompts == [] and not out.exists()
+    assert main(["teach", "--config", str(path), "--output", str(out)]) == 2
+    assert capsys.readouterr().err.strip().count("\n") == 0
+
+
 def test_a_pushed_arm_outside_freedrive_does_not_move(tmp_path):
     sim = sim_fixtures.start_sim_controller(tmp_path)
     try:
