@@ -568,7 +568,8 @@ class SimResidualConfig(SimDHErrorsConfig):
 
 
 class SimArmConfig(_Strict):
-    """The simulated controller's physical arm, value by value (replaces ``reported_error``).
+    """The simulated physical arm, value by value (replaces ``reported_error``): the
+    simulated controller process's and the in-process simulated robot's alike.
 
     Absent keys are exact: an empty ``arm: {}`` is a perfect, rigid arm whose
     controller uses the nominal model. ``served_kinematics: calibrated`` makes the

@@ -7,9 +7,12 @@ by default, or takes the trapezoidal move time divided by ``time_scale``
 (then :meth:`SimulatedRobot.stop` from another thread interrupts it).
 
 Frames and units: joints in radians, ``T_base_flange`` 4x4 in metres. The
-reported pose is ``FK_nominal(q)``; :meth:`SimulatedRobot.true_flange_pose`
-gives the physical flange pose of the error model (see
-:mod:`service.sim.arm`), identical with ``reported_error="none"``.
+reported pose is ``FK(q)`` under the controller's kinematics (the nominal model,
+or with ``arm`` and ``served_kinematics: calibrated`` the calibrated values the
+simulated controller process serves); :meth:`SimulatedRobot.true_flange_pose`
+gives the physical flange pose of the error model (see :mod:`service.sim.arm`):
+the config's ``sim.arm`` when given (as the simulated controller process takes it),
+else ``reported_error``'s, identical to the reported one with ``"none"``.
 """
 
 from __future__ import annotations
@@ -46,9 +49,15 @@ class SimulatedRobot(Robot):
     settle_s : float
         Default settle time of :meth:`wait_until_steady` after moves [s].
     reported_error : {"none", "realistic"}
-        Error model of the reported pose against :meth:`true_flange_pose`.
+        Error model of the reported pose against :meth:`true_flange_pose`; not used
+        when ``arm`` is given.
     seed : int
-        Seed of the error model.
+        Seed of the error model (with ``arm``: of its drawn calibration residual and its
+        encoder noise).
+    arm : dict, optional
+        The physical arm given explicitly (``sim.arm`` of the config, as
+        :meth:`service.sim.arm.ErrorModel.from_spec` takes it): DH errors, joint offsets,
+        joint stiffness and payload, encoder noise, the controller's kinematics.
     """
 
     def __init__(
@@ -60,6 +69,7 @@ class SimulatedRobot(Robot):
         settle_s: float = 0.0,
         reported_error: str = "none",
         seed: int = 0,
+        arm: dict | None = None,
     ) -> None:
         self.model_name = model_name
         self.model = get_model(model_name)
@@ -67,12 +77,17 @@ class SimulatedRobot(Robot):
         self.time_scale = time_scale
         self.settle_s = settle_s
         self._rng = np.random.default_rng(seed)
-        if reported_error == "realistic":
+        if arm is not None:
+            self.errors = ErrorModel.from_spec(self.model, arm, self._rng)
+        elif reported_error == "realistic":
             self.errors = ErrorModel.realistic(self.model, self._rng)
         elif reported_error == "none":
             self.errors = ErrorModel.exact(self.model)
         else:
             raise ValueError(f"unknown reported error {reported_error!r}")
+        # the controller's own kinematics, which the reported poses go through (the run's
+        # arm model, self.model, is what the target checks use)
+        self.kinematics = self.errors.served_model or self.model
         self._q = np.array(HOME_Q if q_start is None else q_start, dtype=float)
         self._encoder_error = self.errors.encoder_error(self._rng)
         self._lock = threading.Lock()
@@ -155,7 +170,7 @@ class SimulatedRobot(Robot):
     def flange_pose(self) -> np.ndarray:
         with self._lock:
             self._require()
-            return fk(self.model, self._q)
+            return fk(self.kinematics, self._q)
 
     def move_joints(self, q: np.ndarray, speed_rad_s: float, accel_rad_s2: float) -> None:
         self._stop.clear()

@@ -39,9 +39,12 @@ def make_robot(
     if r.driver == "simulated":
         from service.robot.simulated import SimulatedRobot
 
-        start = config.sim.start_joints_rad if config.sim is not None else None
+        sim = config.sim
+        start = sim.start_joints_rad if sim is not None else None
+        arm = sim.arm.model_dump() if sim is not None and sim.arm is not None else None
         return SimulatedRobot(model_name=r.model, limits=limits,
-                              q_start=np.asarray(start or r.home_joints_rad))
+                              q_start=np.asarray(start or r.home_joints_rad), arm=arm,
+                              seed=sim.seed if sim is not None else 0)
     from service.robot.ur import URRobot
 
     return URRobot(r.host, r.model, limits, timeout_s=r.timeout_s, settle_s=r.settle_s,

@@ -1,4 +1,5 @@
-"""The simulated controller's physical arm, set value by value under ``sim.arm``.
+"""The simulated physical arm, set value by value under ``sim.arm``: the simulated
+controller process's and the in-process simulated robot's (``robot.driver: simulated``).
 
 Unit tests of :class:`service.sim.arm.ErrorModel` and the config block;
 ``tests/service/test_primary_interface.py`` checks the served kinematics over TCP.
@@ -83,6 +84,36 @@ def test_the_default_controller_keeps_the_nominal_model_and_seeded_errors():
     assert ctl.kinematics is ctl.model
     assert ctl.errors.stiffness_nm_per_rad is None
     assert ctl.errors.true_model.a != UR5E.a
+
+
+def test_the_in_process_simulated_robot_has_the_configs_arm_as_the_controller_process_does():
+    from service.run.drivers import make_robot
+
+    arm = {"dh_errors": {"a_m": [0, 3e-4, -3e-4, 0, 0, 0]},
+           "joint_offsets_rad": [4e-4, -3e-4, 2e-4, -4e-4, 3e-4, -2e-4],
+           "stiffness_nm_per_rad": STIFF, "payload_kg": 0.6}
+    d = _config(arm)
+    d["robot"]["driver"] = "simulated"
+    cfg = parse_config(d, source="cell.yaml")
+    robot = make_robot(cfg, None)
+    robot.connect()
+    robot.move_joints(Q, 1.0, 1.4)
+    ctl = SimController(model_name="ur5e", seed=cfg.sim.seed, arm=cfg.sim.arm.model_dump())
+    np.testing.assert_allclose(robot.true_flange_pose(), ctl.errors.true_flange(Q), atol=1e-12)
+    np.testing.assert_allclose(robot.flange_pose(), fk(UR5E, Q), atol=1e-12)
+    gap_m, _ = pose_error(robot.flange_pose(), robot.true_flange_pose())
+    assert gap_m > 1e-4  # the arm's errors, where an exact arm would report its truth
+
+
+def test_the_in_process_robot_reports_through_the_served_kinematics_of_the_arm():
+    from service.robot.simulated import SimulatedRobot
+
+    spec = {"joint_offsets_rad": [1e-3] * 6, "served_kinematics": "calibrated"}
+    robot = SimulatedRobot("ur5e", q_start=Q, seed=3, arm=spec)
+    robot.connect()
+    ctl = SimController(seed=3, arm=spec)
+    np.testing.assert_allclose(robot.flange_pose(), fk(ctl.kinematics, Q), atol=1e-12)
+    assert robot.kinematics.theta != (0.0,) * 6
 
 
 def test_the_config_takes_the_arm_value_by_value():
