@@ -12,6 +12,12 @@ import numpy as np
 
 from solver.problem import HandEyeProblem
 
+TOUCH_ERROR_SCHEMA = "handeye-touch-error/1"
+TOUCH_ERROR_SCHEMA_VERSION = 1
+"""The version of the result JSON's ``touch_error`` block (its keys and their meaning,
+docs/dataset-format.md), as ``kinematics`` carries ``handeye-kinematics/1``. A block
+without ``schema`` was written before the field was added and is version 1."""
+
 
 def _none_for_nan(grid) -> list[list[float | None]]:
     """A 2-D grid as nested lists, NaN (not reached) as None."""
@@ -73,6 +79,8 @@ def touch_error_json(m, task, task_from: str, correction_unavailable: str | None
     (``task_from``: ``given`` or ``samples``; ``correction_unavailable``: why, or None)."""
     summary = m.summary()
     return {
+        "schema": TOUCH_ERROR_SCHEMA,
+        "schema_version": TOUCH_ERROR_SCHEMA_VERSION,
         "basis": m.basis,
         "task": task.to_dict(),
         "task_from": task_from,
@@ -120,3 +128,22 @@ def touch_error_lines(block: dict | None) -> list[str]:
                      f"{_mm(u.get('max'))} mm")
         lines.append(f"  correction unavailable: {block.get('correction_unavailable')}")
     return lines
+
+
+def planned_touch_error_lines(figures: dict | None) -> list[str]:
+    """What a plan made for the kinematic error model predicts, in words: the touch-error
+    1-sigma over the task volume with the model on and off (RMS and max, mm) and the
+    poses the model needs (``figures``: :func:`planner.kinematic_plan.plan_figures`).
+    The same lines in ``handeye plan``, the report and (in JavaScript) the dashboard."""
+    if not figures or "touch_error_mm_1sigma" not in figures:
+        return []
+    on = figures["touch_error_mm_1sigma"]["model_on"]
+    off = figures["touch_error_mm_1sigma"]["model_off"]
+    needed = figures.get("needed_poses")
+    return [
+        f"predicted touch error 1-sigma over the task volume ({on['task_poses']} poses): "
+        f"model on RMS {on['rms_mm']:.2f} mm, max {on['max_mm']:.2f} mm; "
+        f"model off RMS {off['rms_mm']:.2f} mm, max {off['max_mm']:.2f} mm",
+        "poses the model needs: " + (f"{needed}" if needed is not None else "more than looked at")
+        + f" ({figures.get('needed_rule', '')})",
+    ]
