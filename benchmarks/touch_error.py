@@ -119,13 +119,18 @@ def run_scene(setup, arm_kind, seed, n_stations=25):
     kin = calibrate(scene.problem, SolveOptions(kinematics="auto", robot_accuracy_mm=0.3))
     t2 = time.time()
     obs_q = q[rng.integers(0, len(q), len(objs))]
+    extra = {}
+    if "field" in COLS:
+        extra["field"] = calibrate(scene.problem, SolveOptions(
+            kinematics="off", robot_accuracy_mm=0.3, robot_error="field")).X
     row = evaluate(setup, model, arm, phys.fk, X, objs, obs_q, today.X, kin.X,
-                   kin.kinematics or {}, SEED_JOINTS_RAD["eye_in_hand"])
+                   kin.kinematics or {}, SEED_JOINTS_RAD["eye_in_hand"], extra)
     row["solve_s"] = (t1 - t0, t2 - t1)
     return row
 
 
-def evaluate(setup, model, arm, phys_fk, X, objs, obs_q, X_today, X_kin, block, ref) -> dict:
+def evaluate(setup, model, arm, phys_fk, X, objs, obs_q, X_today, X_kin, block, ref,
+             extra: dict | None = None) -> dict:
     """RMS touch errors [mm] of the answers over the test objects.
 
     Parameters
@@ -142,10 +147,12 @@ def evaluate(setup, model, arm, phys_fk, X, objs, obs_q, X_today, X_kin, block, 
     X_today, X_kin : (4, 4) today's and the kinematic solve's camera pose.
     block : dict, the kinematic solve's ``kinematics`` block (``used``, the arm).
     ref : (6,) joints [rad] whose IK branch the touches take.
+    extra : further answers ``{name: (4, 4) camera pose}``, scored like today's.
 
     Returns
     -------
-    dict with today, kin_transform, kin_corrected, true_camera, floor [mm] and used.
+    dict with today, kin_transform, kin_corrected, true_camera, floor [mm], used,
+    and one entry per ``extra`` answer [mm].
     """
 
     def seen(o, j):
@@ -210,6 +217,7 @@ def evaluate(setup, model, arm, phys_fk, X, objs, obs_q, X_today, X_kin, block, 
         "true_camera": rms(errors_for(X)),
         "floor": rms(errors_for(X_floor)),
         "used": used,
+        **{name: rms(errors_for(Xa)) for name, Xa in (extra or {}).items()},
     }
 
 
@@ -220,8 +228,13 @@ def main() -> None:
     ap.add_argument("--arms", nargs="+", default=list(ARMS), choices=ARMS)
     ap.add_argument("--flange-errors", action="store_true",
                     help="DH errors on the flange link too (unobservable TCP errors)")
+    ap.add_argument("--field", action="store_true",
+                    help="also score today's solve with the robot-error field "
+                         "(SolveOptions.robot_error='field', column 'field')")
     args = ap.parse_args()
-    global FLANGE_ERRORS
+    global FLANGE_ERRORS, COLS
+    if args.field:
+        COLS = (*COLS, "field")
     FLANGE_ERRORS = bool(args.flange_errors)
     table: dict[tuple[str, str], list[dict]] = {}
     print_header()
