@@ -103,3 +103,15 @@ def wait_for(predicate, what: str, timeout_s: float):
             return value
         time.sleep(0.05)
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def open_with_token(driver, url: str, token: str, page: str = "/",
+                    first: str | None = None) -> None:
+    """Open ``page`` of the service at ``url`` with the bearer ``token`` already in the
+    origin's session storage, where the pages' token script looks before it asks.
+
+    The storage is the origin's, so the token is set on ``first`` (default ``page``)
+    and the page loaded again."""
+    driver.get(url + (first or page))
+    driver.execute_script("sessionStorage.setItem('handeye-token', arguments[0])", token)
+    driver.get(url + page)

@@ -21,7 +21,9 @@ from tests.browser.browser_fixtures import (
     all_images_loaded,
     console_errors,
     new_driver,
+    open_with_token,
     screenshot,
+    wait_for,
 )
 from tests.service.sim_fixtures import free_loopback_host
 
@@ -33,14 +35,9 @@ TOKEN = "dashboard-test-token-0123456789"
 RUN_TIMEOUT_S = 240.0
 
 
-def _wait(predicate, timeout_s: float, what: str, poll_s: float = 0.1):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(poll_s)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+def _wait(predicate, timeout_s: float, what: str):
+    """:func:`wait_for` with the deadline first, as this file's calls read."""
+    return wait_for(predicate, what, timeout_s)
 
 
 @pytest.fixture(scope="module")
@@ -87,9 +84,7 @@ def dashboard_run(tmp_path_factory):
         time.sleep(2.5)  # the second browser joins later than the events it replays
         other = new_driver()
         seen["other"] = other
-        other.get(server.url + "/")
-        other.execute_script(f"sessionStorage.setItem('handeye-token', '{TOKEN}')")
-        other.get(server.url + "/")
+        open_with_token(other, server.url, TOKEN)
         other_approve = other.find_element(By.ID, "btn-approve")
         _wait(other_approve.is_displayed, 30, "the second browser's approve button")
         seen["countdown_later"] = text(driver, "ap-countdown")

@@ -18,7 +18,7 @@ from planner.kinematic_plan import plan_figures
 from planner.plan import plan_poses
 from service.config import load_config
 from service.run.cell import plan_request
-from tests.browser.browser_fixtures import console_errors, new_driver, wait_for
+from tests.browser.browser_fixtures import console_errors, new_driver, open_with_token, wait_for
 from tests.browser.scripted_cell import TOKEN, ScriptedCell, ScriptedRunner
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -44,9 +44,7 @@ def _plan_view(tmp_path, plan_kinematics: dict | None) -> dict:
     cell.start()
     driver = new_driver(1400, 1400)
     try:
-        driver.get(cell.url + "/")
-        driver.execute_script(f"sessionStorage.setItem('handeye-token', '{TOKEN}')")
-        driver.get(cell.url + "/")
+        open_with_token(driver, cell.url, TOKEN)
         wait_for(lambda: driver.find_element(By.ID, "st-service").text.startswith("service "),
                  "the status", 20)
         driver.find_element(By.ID, "btn-calibrate").click()

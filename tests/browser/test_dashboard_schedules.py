@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from tests.api.server_fixtures import LiveServer, sim_doc
-from tests.browser.browser_fixtures import new_driver
+from tests.browser.browser_fixtures import new_driver, open_with_token
 from tests.service.sim_fixtures import free_loopback_host
 
 TOKEN = "schedule-test-token-0123456789"
@@ -27,9 +27,7 @@ def page(tmp_path_factory):
     server = LiveServer(cfg).start()
     driver = new_driver(1400, 1200)
     try:
-        driver.get(server.url + "/")
-        driver.execute_script(f"sessionStorage.setItem('handeye-token', '{TOKEN}')")
-        driver.get(server.url + "/")
+        open_with_token(driver, server.url, TOKEN)
         driver.find_element(By.ID, "schedule-table")
         yield driver, server
     finally:

@@ -18,7 +18,7 @@ from service.touch_error import touch_error_json
 from solver.kinematic_model import N_PARAMS, parameter_names
 from solver.synthetic import SEED_JOINTS_RAD, default_unknowns
 from solver.touch import TaskVolume, touch_error_map, transform_only_map
-from tests.browser.browser_fixtures import console_errors, new_driver, wait_for
+from tests.browser.browser_fixtures import console_errors, new_driver, open_with_token, wait_for
 from tests.browser.scripted_cell import TOKEN, ScriptedCell, ScriptedRunner
 
 ARM = arm_geometry("ur5e", 0.6)
@@ -69,9 +69,7 @@ def _shown(tmp_path, block: dict) -> dict:
     cell.start()
     driver = new_driver(1400, 1800)
     try:
-        driver.get(cell.url + "/")
-        driver.execute_script(f"sessionStorage.setItem('handeye-token', '{TOKEN}')")
-        driver.get(cell.url + "/")
+        open_with_token(driver, cell.url, TOKEN)
         _wait(lambda: driver.find_element(By.ID, "st-service").text.startswith("service "),
               "the status")
         driver.find_element(By.ID, "btn-calibrate").click()

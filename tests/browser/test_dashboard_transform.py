@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import httpx
 
-from tests.browser.browser_fixtures import console_errors, new_driver, wait_for
+from tests.browser.browser_fixtures import console_errors, new_driver, open_with_token, wait_for
 from tests.browser.scripted_cell import TOKEN, ScriptedCell
 
 
@@ -19,9 +19,7 @@ def test_a_cell_without_a_calibration_says_so_and_logs_no_failed_request(tmp_pat
     cell = ScriptedCell(tmp_path).start()
     driver = new_driver(1400, 1400)
     try:
-        driver.get(cell.url + "/")
-        driver.execute_script(f"sessionStorage.setItem('handeye-token', '{TOKEN}')")
-        driver.get(cell.url + "/")
+        open_with_token(driver, cell.url, TOKEN)
         pill = lambda: driver.find_element(By.ID, "st-transform").text  # noqa: E731
         assert wait_for(lambda: pill() == "transform: none yet", "the transform pill", 20)
         driver.find_element(By.ID, "btn-calibrate").click()  # it asks for the previous one

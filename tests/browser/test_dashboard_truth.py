@@ -14,7 +14,7 @@ import time
 import httpx
 import pytest
 
-from tests.browser.browser_fixtures import new_driver, screenshot, wait_for
+from tests.browser.browser_fixtures import new_driver, open_with_token, screenshot, wait_for
 from tests.browser.scripted_cell import TOKEN, ScriptedCell
 
 WAIT_S = 60.0  # a deadline, not a measure: a loaded machine renders slowly
@@ -79,9 +79,7 @@ def seen(tmp_path_factory):
         return el("job-info").is_displayed() and words in text("job-info")
 
     try:
-        driver.get(cell.url + "/")
-        driver.execute_script(f"sessionStorage.setItem('handeye-token', '{TOKEN}')")
-        driver.get(cell.url + "/")
+        open_with_token(driver, cell.url, TOKEN)
         _wait(lambda: text("st-service").startswith("service "), "the status")
         time.sleep(0.5)
         out["placeholder_before_frames"] = el("live-empty").is_displayed()

@@ -12,7 +12,7 @@ import yaml
 from service.api.pg_store import PgStore
 from tests.api.fleet_rows import drifting_cell, failing_cell, healthy_cell, overdue_cell
 from tests.api.server_fixtures import LiveServer, sim_doc
-from tests.browser.browser_fixtures import console_errors, new_driver, screenshot
+from tests.browser.browser_fixtures import console_errors, new_driver, open_with_token, screenshot
 from tests.pg_fixtures import PG_PASSWORD
 from tests.service.sim_fixtures import free_loopback_host
 
@@ -68,9 +68,7 @@ def page(tmp_path_factory, pg_server):
     server = LiveServer(cfg, env={"HANDEYE_PG_PASSWORD": PG_PASSWORD}).start()
     driver = new_driver(1400, 1200)
     try:
-        driver.get(server.url + "/health")  # the origin's storage, before the page asks
-        driver.execute_script(f"sessionStorage.setItem('handeye-token', '{TOKEN}')")
-        driver.get(server.url + "/fleet")
+        open_with_token(driver, server.url, TOKEN, "/fleet", first="/health")
         _wait(lambda: driver.execute_script("return document.body.dataset.loaded"),
               "the fleet to load")
         yield driver, server
