@@ -8,7 +8,7 @@ Run by hand (minutes; 2 cores make 20 cells very slow, a small fleet checks it):
 Each cell is a real ``serve`` process (:class:`tests.api.server_fixtures.LiveServer`) with its
 own copy of ``configs/sim.yaml`` (time-scaled, its simulated controller on a random loopback
 address of its own), its own ``cell.id`` and token, all on one throwaway PostgreSQL cluster
-(``api.store``, started as :mod:`tests.pg_fixtures` does) and one s3proxy
+(``api.store``, :class:`tests.pg_fixtures.PgServer`) and one s3proxy
 (``archive.url``, :class:`tests.s3_fixtures.S3Server`, credentials in the environment).
 Each cell first runs one calibration (``POST /calibrations``; it is activated when
 accepted), then a verify schedule every minute (``PUT /schedules/fleet-verify``,
@@ -45,7 +45,6 @@ import re
 import secrets
 import shutil
 import statistics
-import subprocess
 import sys
 import tempfile
 import threading
@@ -59,14 +58,7 @@ sys.path.insert(0, str(ROOT))
 
 from tests.api.lifecycle_fixtures import write_cell_yaml  # noqa: E402
 from tests.api.server_fixtures import LiveServer  # noqa: E402
-from tests.pg_fixtures import (  # noqa: E402
-    PG_PASSWORD,
-    PG_USER,
-    PgServer,
-    _as_cluster_user,
-    _free_port,
-    _pg_bin,
-)
+from tests.pg_fixtures import PG_PASSWORD, PgServer  # noqa: E402
 from tests.s3_fixtures import S3Server, s3proxy_jar  # noqa: E402
 
 SCHEDULE = "fleet-verify"
@@ -77,41 +69,6 @@ STORE_ERROR = re.compile(r"psycopg|StoreError|OperationalError|could not (?:writ
 
 
 # the shared parts -------------------------------------------------------------------
-
-
-class Cluster:
-    """A throwaway PostgreSQL cluster (as :func:`tests.pg_fixtures.pg_server` starts it)."""
-
-    def __init__(self, max_connections: int) -> None:
-        initdb, self.pg_ctl = _pg_bin("initdb"), _pg_bin("pg_ctl")
-        if initdb is None or self.pg_ctl is None:
-            raise SystemExit("fleet: initdb / pg_ctl not found (Debian package postgresql)")
-        self.folder = Path(tempfile.mkdtemp(prefix="handeye-fleet-pg-"))
-        if os.geteuid() == 0:
-            shutil.chown(self.folder, "postgres")
-        pwfile = self.folder / "pw"
-        pwfile.write_text(PG_PASSWORD + "\n")
-        if os.geteuid() == 0:
-            shutil.chown(pwfile, "postgres")
-        self.data = self.folder / "db"
-        subprocess.run(
-            _as_cluster_user([initdb, "-D", str(self.data), "-U", PG_USER, f"--pwfile={pwfile}",
-                              "--auth-host=scram-sha-256", "--auth-local=trust", "-E", "UTF8",
-                              "--no-sync"]),
-            check=True, capture_output=True, timeout=120)
-        port = _free_port()
-        # fsync stays on (the default): the latency measured is a real commit's
-        opts = f"-k {self.folder} -p {port} -h 127.0.0.1 -c max_connections={max_connections}"
-        subprocess.run(
-            _as_cluster_user([self.pg_ctl, "-D", str(self.data), "-o", opts, "-l",
-                              str(self.folder / "log"), "-w", "-t", "60", "start"]),
-            check=True, capture_output=True, timeout=90)
-        self.server = PgServer("127.0.0.1", port, self.folder)
-
-    def remove(self) -> None:
-        subprocess.run(_as_cluster_user([self.pg_ctl, "-D", str(self.data), "-m", "immediate",
-                                         "stop"]), capture_output=True, timeout=60)
-        shutil.rmtree(self.folder, ignore_errors=True)
 
 
 def start_archive() -> S3Server:
@@ -359,14 +316,17 @@ def main() -> int:
     if args.cells < 1 or args.minutes <= 0:
         ap.error("--cells must be >= 1 and --minutes > 0")
 
-    cluster = Cluster(max_connections=max(60, 6 * args.cells + 20))
+    try:  # fsync stays on (the default): the latency measured is a real commit's
+        cluster = PgServer(max_connections=max(60, 6 * args.cells + 20), fsync=True)
+    except RuntimeError as e:
+        raise SystemExit(f"fleet: {e}") from None
     s3 = start_archive()
     cells: list[FleetCell] = []
     tmp = Path(tempfile.mkdtemp(prefix="handeye-fleet-"))
     bad = True
     try:
-        db = cluster.server.new_database()
-        store_url = cluster.server.url(db)
+        db = cluster.new_database()
+        store_url = cluster.url(db)
         bucket = s3.new_bucket()
         env = {"HANDEYE_PG_PASSWORD": PG_PASSWORD, **s3.env()}
         os.environ["HANDEYE_PG_PASSWORD"] = PG_PASSWORD
