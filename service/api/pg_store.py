@@ -11,6 +11,12 @@ locks keep their writes apart. The connection holds a session advisory lock on
 the cell's id for the service's life: a second service started for the same
 cell is refused (:class:`CellTakenError`), so a scheduled job fires once per cell.
 
+The connection outlives a restart of the server or a dropped link
+(:class:`service.api.pg_connection.PgConnection`): the next use reconnects and
+takes the cell's lock again, a use that lost its connection is made once more,
+and a write is looked for before it is made again, so none lands twice. While
+the server is down every use raises :class:`StoreError` (one line).
+
 Schema migrations are the numbered ``.sql`` files in ``service/api/migrations``,
 applied in order, each once, in one transaction with its row in
 ``schema_version`` (under a transaction advisory lock, so services starting
@@ -21,15 +27,14 @@ from __future__ import annotations
 
 import json
 import re
-import threading
 import time
 from importlib import resources
 from typing import Any
 
 import psycopg
 from psycopg import sql
-from psycopg.rows import dict_row
 
+from service.api.pg_connection import NOT_LANDED, PgConnection, connect, one_line
 from service.api.store import (
     _JOB_COLUMNS,
     _SCHEDULE_COLUMNS,
@@ -39,21 +44,16 @@ from service.api.store import (
     _job,
     _schedule,
 )
-from service.api.store_url import password_from_env
-from service.redaction import register_secret
+from service.api.store_errors import CellTakenError, StoreError
+
+__all__ = ["CellTakenError", "PgStore", "StoreError", "applied_versions", "connect", "migrate",
+           "migrations"]
 
 _MIGRATION_FILE = re.compile(r"^(\d{4})_([a-z0-9_]+)\.sql$")
 _MIGRATE_LOCK = 0x68616E64  # "hand": serialises migrations of every service on the database
 _CELL_LOCK_SPACE = 0x65796530  # "eye0": the key space of the per-cell locks
 _JOB_JSON = ("options", "progress", "result")
-
-
-class StoreError(Exception):
-    """The store cannot be reached or used (message: one line, no password)."""
-
-
-class CellTakenError(StoreError):
-    """Another live service already serves this cell id on this database."""
+_TAKE_BACK_WAIT_MS = 5000  # how long to wait for this service's own dead session to end
 
 
 def migrations() -> list[tuple[int, str, str]]:
@@ -64,31 +64,6 @@ def migrations() -> list[tuple[int, str, str]]:
         if m:
             out.append((int(m.group(1)), m.group(2), entry.read_text(encoding="utf-8")))
     return sorted(out)
-
-
-def connect(url: str, connect_timeout_s: float = 5.0) -> psycopg.Connection:
-    """An autocommit connection to ``url``, the password from the environment.
-
-    Raises
-    ------
-    StoreError : unreachable server, unknown database, wrong credentials.
-    """
-    password = password_from_env()
-    register_secret(password)
-    kwargs: dict[str, Any] = {"autocommit": True, "row_factory": dict_row,
-                              "connect_timeout": max(1, int(round(connect_timeout_s))),
-                              "application_name": "handeye"}
-    if password is not None:
-        kwargs["password"] = password
-    try:
-        return psycopg.connect(url, **kwargs)
-    except psycopg.Error as e:
-        raise StoreError(_one_line(e)) from None
-
-
-def _one_line(e: BaseException) -> str:
-    text = " ".join(str(e).split())
-    return re.sub(r"^connection failed:\s*", "", text) or type(e).__name__
 
 
 def applied_versions(db: psycopg.Connection) -> list[int]:
@@ -119,10 +94,41 @@ def migrate(db: psycopg.Connection) -> list[int]:
     return done
 
 
+def take_cell(db: psycopg.Connection, cell_id: str, previous_pid: int | None = None) -> None:
+    """Take cell ``cell_id``'s lock on the session ``db`` for the session's life.
+
+    ``previous_pid`` is this service's own former session (a reconnect): when the
+    link dropped without the server noticing yet, that session still holds the
+    lock, so it is ended (only when it is the one holding this cell's lock).
+
+    Raises
+    ------
+    CellTakenError : another session holds the lock.
+    """
+    def attempt() -> bool:
+        return db.execute("SELECT pg_try_advisory_lock(%s, hashtext(%s)) AS ok",
+                          (_CELL_LOCK_SPACE, cell_id)).fetchone()["ok"]
+
+    if attempt():
+        return
+    if previous_pid is not None:
+        holder = db.execute(
+            "SELECT pid FROM pg_locks WHERE locktype = 'advisory' AND granted"
+            " AND classid = %s::int4::oid AND objid = hashtext(%s)::oid"
+            " AND objsubid = 2", (_CELL_LOCK_SPACE, cell_id)).fetchone()
+        if holder is not None and holder["pid"] == previous_pid:
+            db.execute("SELECT pg_terminate_backend(%s, %s)", (previous_pid, _TAKE_BACK_WAIT_MS))
+            if attempt():
+                return
+    raise CellTakenError(f"cell {cell_id!r} is already served by another running service "
+                         "on this database (stop it, or give this one its own cell.id)")
+
+
 class PgStore:
     """The service's rows of cell ``cell_id`` in the PostgreSQL database at ``url``.
 
-    Opening applies pending migrations and takes the cell's lock.
+    Opening applies pending migrations and takes the cell's lock; every new
+    connection after a restart or a drop takes it again.
 
     Raises
     ------
@@ -133,21 +139,16 @@ class PgStore:
     def __init__(self, url: str, cell_id: str):
         self.url = url
         self.cell_id = cell_id
-        self._lock = threading.RLock()
-        self._db = connect(url)
+        self._last_event_id = 0
+        self._conn = PgConnection(url, on_connect=lambda db, pid: take_cell(db, cell_id, pid))
         try:
-            migrate(self._db)
-            got = self._db.execute(
-                "SELECT pg_try_advisory_lock(%s, hashtext(%s)) AS ok",
-                (_CELL_LOCK_SPACE, cell_id),
-            ).fetchone()["ok"]
+            self._conn.run(migrate)
         except psycopg.Error as e:
-            self._db.close()
-            raise StoreError(_one_line(e)) from None
-        if not got:
-            self._db.close()
-            raise CellTakenError(f"cell {cell_id!r} is already served by another running service "
-                            "on this database (stop it, or give this one its own cell.id)")
+            self._conn.close()
+            raise StoreError(one_line(e)) from None
+        except StoreError:
+            self._conn.close()
+            raise
 
     @classmethod
     def reader(cls, url: str) -> PgStore:
@@ -158,23 +159,31 @@ class PgStore:
         ------
         StoreError : the database cannot be reached, or holds no handeye tables.
         """
-        db = connect(url)
+        conn = PgConnection(url)
         try:
-            versions = applied_versions(db)
+            versions = conn.run(applied_versions)
         except psycopg.Error as e:
-            db.close()
-            raise StoreError(_one_line(e)) from None
+            conn.close()
+            raise StoreError(one_line(e)) from None
         if not versions:
-            db.close()
+            conn.close()
             raise StoreError("the database holds no handeye tables (no service has used it; "
                              "handeye migrate creates them)")
+        return cls._view(url, None, conn)
+
+    @classmethod
+    def _view(cls, url: str, cell_id: str | None, conn: PgConnection) -> PgStore:
         view = cls.__new__(cls)
-        view.url, view.cell_id, view._lock, view._db = url, None, threading.RLock(), db
+        view.url, view.cell_id, view._conn, view._last_event_id = url, cell_id, conn, 0
         return view
 
+    @property
+    def reconnects(self) -> int:
+        """How many times the store's connection was replaced (restarts, drops)."""
+        return self._conn.reconnects
+
     def close(self) -> None:
-        with self._lock:
-            self._db.close()
+        self._conn.close()
 
     # cells ------------------------------------------------------------------
 
@@ -189,18 +198,21 @@ class PgStore:
         store's connection); KeyError for a cell with no rows."""
         if cell_id not in self.cells():
             raise KeyError(f"no cell {cell_id!r} on this database")
-        scoped = PgStore.__new__(PgStore)
-        scoped.url, scoped.cell_id, scoped._lock, scoped._db = (
-            self.url, cell_id, self._lock, self._db)
-        return CellReader(cell_id, scoped)
+        return CellReader(cell_id, PgStore._view(self.url, cell_id, self._conn))
 
-    def _exec(self, query: Any, params: tuple | dict = ()) -> psycopg.Cursor:
-        with self._lock:
-            return self._db.execute(query, params)
+    def _exec(self, query: Any, params: tuple | dict = (), landed: Any = None) -> int:
+        """Run a statement; how many rows it touched. ``landed(db)``: see
+        :meth:`PgConnection.run` (for a write that must not be made twice)."""
+        return self._conn.run(lambda db: db.execute(query, params).rowcount, landed)
 
-    def _all(self, query: Any, params: tuple | dict = ()) -> list[dict]:
-        with self._lock:
-            return self._db.execute(query, params).fetchall()
+    def _all(self, query: Any, params: tuple | dict = (), landed: Any = None) -> list[dict]:
+        return self._conn.run(lambda db: db.execute(query, params).fetchall(), landed)
+
+    def _found(self, query: Any, params: tuple | dict, result: Any) -> Any:
+        """A ``landed`` check: ``result`` when ``query`` finds a row, else NOT_LANDED."""
+        def check(db: psycopg.Connection) -> Any:
+            return result if db.execute(query, params).fetchone() is not None else NOT_LANDED
+        return check
 
     # jobs -------------------------------------------------------------------
 
@@ -213,7 +225,8 @@ class PgStore:
             cols=sql.SQL(", ").join(map(sql.Identifier, _JOB_COLUMNS)),
             marks=sql.SQL(", ").join(map(sql.Placeholder, _JOB_COLUMNS)),
         )
-        self._exec(query, {**row, "_cell": self.cell_id})
+        self._exec(query, {**row, "_cell": self.cell_id}, landed=self._found(
+            "SELECT 1 FROM jobs WHERE cell_id = %s AND id = %s", (self.cell_id, row["id"]), None))
 
     def update_job(self, job_id: str, **fields: Any) -> None:
         unknown = set(fields) - set(_JOB_COLUMNS)
@@ -230,19 +243,28 @@ class PgStore:
     def finish_job(self, job_id: str, activate_at: float | None = None, **fields: Any) -> bool:
         """Write a job's final fields and, given ``activate_at``, activate it; atomically.
 
-        ``False`` (nothing written) when the job is no longer queued or running.
+        ``False`` (nothing written) when the job is no longer queued or running. A
+        job already closed with this very ``finished_at`` was closed by this call's
+        attempt whose connection broke as it committed: ``True``, nothing written twice.
         """
-        with self._lock, self._db.transaction():
-            row = self._db.execute(
-                "SELECT state FROM jobs WHERE cell_id = %s AND id = %s FOR UPDATE",
-                (self.cell_id, job_id),
-            ).fetchone()
-            if row is None or row["state"] not in ACTIVE_STATES:
-                return False
-            self.update_job(job_id, **fields)
-            if activate_at is not None:
-                self.activate(job_id, activate_at)
-        return True
+        def work(db: psycopg.Connection) -> bool:
+            with db.transaction():
+                row = db.execute(
+                    "SELECT state, finished_at FROM jobs WHERE cell_id = %s AND id = %s"
+                    " FOR UPDATE", (self.cell_id, job_id),
+                ).fetchone()
+                if row is None:
+                    return False
+                if row["state"] not in ACTIVE_STATES:
+                    return (fields.get("finished_at") is not None
+                            and row["finished_at"] == fields["finished_at"]
+                            and row["state"] == fields.get("state"))
+                self.update_job(job_id, **fields)
+                if activate_at is not None:
+                    self.activate(job_id, activate_at)
+            return True
+
+        return self._conn.run(work)
 
     def get_job(self, job_id: str) -> dict | None:
         rows = self._all(
@@ -334,11 +356,20 @@ class PgStore:
     # events -----------------------------------------------------------------
 
     def add_event(self, job_id: str, kind: str, message: str, data: dict, t_s: float) -> int:
+        row = (self.cell_id, job_id, kind, message, _dumps(data), float(t_s))
+
+        def landed(db: psycopg.Connection) -> Any:  # the same event, written after the last
+            found = db.execute(
+                "SELECT id FROM events WHERE cell_id = %s AND job_id = %s AND kind = %s"
+                " AND message = %s AND data = %s AND t_s = %s AND id > %s ORDER BY id LIMIT 1",
+                (*row, self._last_event_id)).fetchone()
+            return [found] if found else NOT_LANDED
+
         rows = self._all(
             "INSERT INTO events (cell_id, job_id, kind, message, data, t_s)"
-            " VALUES (%s, %s, %s, %s, %s, %s) RETURNING id",
-            (self.cell_id, job_id, kind, message, _dumps(data), float(t_s)),
+            " VALUES (%s, %s, %s, %s, %s, %s) RETURNING id", row, landed=landed,
         )
+        self._last_event_id = max(self._last_event_id, int(rows[0]["id"]))
         return int(rows[0]["id"])
 
     def events(self, job_id: str, after_id: int = 0) -> list[dict]:
@@ -353,8 +384,10 @@ class PgStore:
     # activations --------------------------------------------------------------
 
     def activate(self, job_id: str, now: float) -> None:
+        row = (self.cell_id, job_id, now)
         self._exec("INSERT INTO activations (cell_id, job_id, activated_at) VALUES (%s, %s, %s)",
-                   (self.cell_id, job_id, now))
+                   row, landed=self._found("SELECT 1 FROM activations WHERE cell_id = %s"
+                                           " AND job_id = %s AND activated_at = %s", row, None))
 
     def active(self) -> dict | None:
         """``{"job_id", "activated_at"}`` of the active transform, or ``None``."""
@@ -409,25 +442,26 @@ class PgStore:
         return [_schedule(_strip(r)) for r in rows]
 
     def delete_schedule(self, name: str) -> bool:
-        cur = self._exec("DELETE FROM schedules WHERE cell_id = %s AND name = %s",
-                         (self.cell_id, name))
-        return cur.rowcount > 0
+        key = (self.cell_id, name)
+        return self._exec("DELETE FROM schedules WHERE cell_id = %s AND name = %s", key,
+                          landed=self._gone("schedules", key)) > 0
 
     # schedule queue and history ------------------------------------------------
 
     def queue_schedule(self, name: str, due_at: float, queued_at: float) -> bool:
         """Queue a due run of schedule ``name``; ``False`` when one is already queued."""
-        cur = self._exec(
+        row = (self.cell_id, name, due_at, queued_at)
+        return self._exec(
             "INSERT INTO schedule_queue (cell_id, name, due_at, queued_at)"
-            " VALUES (%s, %s, %s, %s) ON CONFLICT DO NOTHING",
-            (self.cell_id, name, due_at, queued_at),
-        )
-        return cur.rowcount > 0
+            " VALUES (%s, %s, %s, %s) ON CONFLICT DO NOTHING", row,
+            landed=self._found("SELECT 1 FROM schedule_queue WHERE cell_id = %s AND name = %s"
+                               " AND due_at = %s AND queued_at = %s", row, 1),
+        ) > 0
 
     def unqueue_schedule(self, name: str) -> bool:
-        cur = self._exec("DELETE FROM schedule_queue WHERE cell_id = %s AND name = %s",
-                         (self.cell_id, name))
-        return cur.rowcount > 0
+        key = (self.cell_id, name)
+        return self._exec("DELETE FROM schedule_queue WHERE cell_id = %s AND name = %s", key,
+                          landed=self._gone("schedule_queue", key)) > 0
 
     def schedule_queue(self) -> list[dict]:
         """Queued runs ``{"name", "due_at", "queued_at"}``, oldest due first."""
@@ -439,10 +473,19 @@ class PgStore:
 
     def add_schedule_history(self, name: str, due_at: float, at: float, outcome: str,
                              note: str, job_id: str | None = None) -> int:
+        row = (self.cell_id, name, due_at, at, outcome, job_id, note)
+
+        def landed(db: psycopg.Connection) -> Any:
+            found = db.execute(
+                "SELECT id FROM schedule_history WHERE cell_id = %s AND name = %s"
+                " AND due_at = %s AND at = %s AND outcome = %s"
+                " AND job_id IS NOT DISTINCT FROM %s AND note = %s ORDER BY id DESC LIMIT 1",
+                row).fetchone()
+            return [found] if found else NOT_LANDED
+
         rows = self._all(
             "INSERT INTO schedule_history (cell_id, name, due_at, at, outcome, job_id, note)"
-            " VALUES (%s, %s, %s, %s, %s, %s, %s) RETURNING id",
-            (self.cell_id, name, due_at, at, outcome, job_id, note),
+            " VALUES (%s, %s, %s, %s, %s, %s, %s) RETURNING id", row, landed=landed,
         )
         return int(rows[0]["id"])
 
@@ -469,6 +512,17 @@ class PgStore:
             " ON CONFLICT (cell_id, key) DO UPDATE SET value = EXCLUDED.value",
             (self.cell_id, key, _dumps(value)),
         )
+
+
+    def _gone(self, table: str, key: tuple) -> Any:
+        """A ``landed`` check for a delete of the row ``(cell_id, name)`` of ``table``:
+        gone is taken as deleted by the lost attempt (1 row), else NOT_LANDED."""
+        query = sql.SQL("SELECT 1 FROM {} WHERE cell_id = %s AND name = %s").format(
+            sql.Identifier(table))
+
+        def check(db: psycopg.Connection) -> Any:
+            return NOT_LANDED if db.execute(query, key).fetchone() is not None else 1
+        return check
 
 
 def _assignments(fields: dict) -> sql.Composed:
