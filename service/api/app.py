@@ -70,7 +70,7 @@ from pydantic import (
 from service.api.anonymous import anonymous_view
 from service.api.archiver import Archiver, archive_record
 from service.api.auth import first_start_notice, resolve_token
-from service.api.errors import validation_error_handler
+from service.api.errors import store_error_handler, validation_error_handler
 from service.api.files import NOT_A_RUN_LOG, NotARunLogError, check_upload_name, resolve_run_log
 from service.api.fleet import CELL_INFO_KEY, fleet_document, fleet_status, zone_name
 from service.api.guard import GuardPolicy, HostGuard, RequestGuard
@@ -97,6 +97,7 @@ from service.api.schemas import (
     TransformOut,
 )
 from service.api.store import FINAL_STATES, Store, jsonable
+from service.api.store_errors import StoreError
 from service.api.stores import check_archive, open_store
 from service.config import CellConfig, ConfigError, check_output, config_text, load_config
 from service.log.archive import Archive, ArchiveError
@@ -314,8 +315,17 @@ class QueuedRunOut(BaseModel):
     queued_at: str | None = Field(description="when it joined the queue (ISO 8601 UTC)")
 
 
+class StoreHealthOut(BaseModel):
+    reachable: bool = Field(description="the job store (api.store) answered this request")
+    error: str | None = Field(None, description="why it did not (one line)")
+    writes_kept: int = Field(description="the running job's writes kept in memory while the "
+                             "store cannot be reached; made, in order, once it is back")
+
+
 class HealthOut(BaseModel):
-    status: Literal["ok"]
+    status: Literal["ok", "store_down"] = Field(
+        description="ok, or store_down: the job store cannot be reached (runs already going "
+        "on; their writes wait, see store); other reads answer 503 meanwhile")
     robot_busy: bool = Field(description="a job is queued or drives the robot")
     running_job_id: str | None = Field(
         description="the job that holds the robot (queued, running or awaiting approval)")
@@ -325,9 +335,11 @@ class HealthOut(BaseModel):
     queued_runs: list[QueuedRunOut] = Field(
         default_factory=list, description="scheduled runs waiting for the robot, first in "
         "line first: each starts as soon as no job drives the robot")
-    drift_flagged: bool
+    drift_flagged: bool | None = Field(description="a verify's drift is flagged (null: the "
+                                       "store cannot be read)")
     auth_required: bool = Field(description="state changes need the bearer token (always)")
     version: str
+    store: StoreHealthOut
 
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -646,6 +658,7 @@ def create_app(
     app.state.api_token = api_token
     _install_guards(app, config, bind_host)
     app.add_exception_handler(RequestValidationError, validation_error_handler)
+    app.add_exception_handler(StoreError, store_error_handler)
     bearer = BEARER
 
     def has_token(credentials: HTTPAuthorizationCredentials | None) -> bool:
@@ -1289,12 +1302,19 @@ def create_app(
         authorization = request.headers.get("authorization")
         if authorization is not None and not is_token_header(authorization):
             raise HTTPException(401, "wrong bearer token", headers={"WWW-Authenticate": "Bearer"})
+        try:
+            queued, flagged, error = (scheduler.queued_runs(),
+                                      bool(store.get_meta("drift_flag")), None)
+        except StoreError as e:  # alive all the same: a running job's writes wait
+            queued, flagged, error = [], None, str(e)
         return {
-            "status": "ok", "robot_busy": jobs.active_job_id is not None,
+            "status": "ok" if error is None else "store_down",
+            "robot_busy": jobs.active_job_id is not None,
             "running_job_id": jobs.active_job_id, "active_job_id": jobs.active_job_id,
-            "queued_runs": scheduler.queued_runs(),
-            "drift_flagged": bool(store.get_meta("drift_flag")),
+            "queued_runs": queued, "drift_flagged": flagged,
             "auth_required": True, "version": version,
+            "store": {"reachable": error is None, "error": error,
+                      "writes_kept": jobs.backlog.pending},
         }
 
     @app.get("/metrics", response_class=PlainTextResponse, tags=["service"],

@@ -26,6 +26,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from service.api.store_errors import StoreError
 from service.log.archive import Archive, ArchiveError, sha256_file
 
 log = logging.getLogger("handeye.archive")
@@ -100,6 +101,8 @@ class Archiver:
             while not self._stop.is_set():
                 try:
                     self.tick()
+                except StoreError as e:  # the job store is down: the uploads wait for it
+                    log.warning("archive: the job store cannot be used (%s); uploads wait", e)
                 except Exception:  # noqa: BLE001 - never let the thread die on a bug
                     log.error("archive: tick failed:\n%s", traceback.format_exc())
                 self._wake.wait(period)

@@ -1,4 +1,4 @@
-"""Short, always-encodable 422 bodies for invalid requests.
+"""Short, always-encodable 422 bodies for invalid requests; the 503 of a store that is down.
 
 FastAPI's own handler echoes each error's whole ``input``: 10 MB in, 10 MB
 out; and a non-finite number (``1e400``, ``NaN``) or a deeply nested input
@@ -60,3 +60,14 @@ def short_errors(errors: list[dict]) -> list[dict]:
 async def validation_error_handler(request: Request, exc: RequestValidationError) -> JSONResponse:
     """422 ``{"detail": [...]}`` in FastAPI's shape, but short and always encodable."""
     return JSONResponse({"detail": short_errors(list(exc.errors()))}, status_code=422)
+
+
+async def store_error_handler(request: Request, exc: Exception) -> JSONResponse:
+    """503 ``{"detail": ...}`` for a request the job store cannot answer now (it cannot be
+    reached, or another service took this cell): one line, and how many of the running
+    job's writes wait for it (they are made once it is back)."""
+    kept = request.app.state.jobs.backlog.pending
+    waiting = f"; {kept} write(s) of the running job are kept until it is back" if kept else ""
+    return JSONResponse({"detail": f"the job store (api.store) cannot be used now: {exc}"
+                                   f"{waiting}"},
+                        status_code=503, headers={"Retry-After": "5"})

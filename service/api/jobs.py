@@ -7,6 +7,13 @@ activates an accepted calibration (``api.auto_activate``), and for a
 ``verify`` run judges the drift of the active transform against the
 configured thresholds, then flags it or starts a recalibration
 (``api.verify.on_drift``).
+
+A run's writes go through a :class:`service.api.store_backlog.StoreBacklog`:
+while the store cannot be reached the run goes on, its writes are kept in
+order and made when the store is back, and each job whose writes were kept
+then says so in a ``store`` event (how long, why). Starting a run needs the
+store (its job row is written first): :meth:`JobManager.start` raises
+:class:`service.api.store_errors.StoreError` while it is down.
 """
 
 from __future__ import annotations
@@ -26,6 +33,8 @@ from typing import Any, Literal
 
 from service.api.priority import ThreadLauncher
 from service.api.store import ACTIVE_STATES, Store, jsonable
+from service.api.store_backlog import Outage, StoreBacklog
+from service.api.store_errors import StoreError
 from service.config import CellConfig
 from service.run.acceptance import drift_verdict
 from service.run.events import Approval, cancel_cause, request_cancel
@@ -124,6 +133,9 @@ class JobManager:
         self.stopping: str | None = None
         self._launcher = ThreadLauncher()  # runs keep this priority, not the HTTP threads'
         self.archiver: Any = None  # service.api.archiver.Archiver with an archive.url
+        self.backlog = StoreBacklog(on_back=self._note_outage, clock=clock)
+        self._progress: dict[str, dict] = {}  # of the running job (written, maybe late)
+        self._mcap: dict[str, str] = {}  # the running job's log, once the run names it
 
     # queries ------------------------------------------------------------------
 
@@ -235,14 +247,13 @@ class JobManager:
             }
             if confirm:
                 options["confirm"] = True
+            progress = {"step": None, "pose": 0, "n_poses": n_poses or self.config.plan.n_poses}
             self.store.create_job({
                 "id": job_id, "mode": mode, "state": "queued", "trigger": trigger,
-                "options": options,
-                "progress": {
-                    "step": None, "pose": 0, "n_poses": n_poses or self.config.plan.n_poses,
-                },
-                "created_at": self.clock(),
+                "options": options, "progress": progress, "created_at": self.clock(),
             })
+            self._progress = {job_id: progress}
+            self._mcap = {}
             self._active_id = job_id
             cancel = threading.Event()
             self._cancel[job_id] = cancel
@@ -328,24 +339,40 @@ class JobManager:
 
     # worker -------------------------------------------------------------------
 
+    def _write(self, job_id: str, call: Callable[[], Any],
+               then: Callable[[Any], None] | None = None) -> None:
+        """Make a job's store write now, or keep it until the store is back (in order)."""
+        self.backlog.write(job_id, call, then)
+
     def _emit(self, job_id: str, kind: str, message: str, data: dict | None = None) -> None:
-        self.store.add_event(job_id, kind, message, {"source": "service", **(data or {})},
-                             self.clock())
+        event = (job_id, kind, message, {"source": "service", **(data or {})}, self.clock())
+        self._write(job_id, lambda: self.store.add_event(*event))
         self.changes += 1
 
     def _on_event(self, job_id: str, event: Any) -> None:
         kind, message, data, t_s = _event_fields(event)
-        self.store.add_event(job_id, kind, message, data, t_s)
+        self._write(job_id, lambda: self.store.add_event(job_id, kind, message, data, t_s))
         updates: dict[str, Any] = {}
         progress = {k: data[k] for k in ("step", "pose", "n_poses") if k in data}
         if progress:
-            job = self.store.get_job(job_id)
-            updates["progress"] = {**(job["progress"] if job else {}), **progress}
+            merged = {**self._progress.get(job_id, {}), **progress}
+            self._progress[job_id] = merged
+            updates["progress"] = merged
         if isinstance(data.get("mcap_path"), str):
-            updates["mcap_path"] = data["mcap_path"]
+            updates["mcap_path"] = self._mcap[job_id] = data["mcap_path"]
         if updates:
-            self.store.update_job(job_id, **updates)
+            self._write(job_id, lambda: self.store.update_job(job_id, **updates))
         self.changes += 1
+
+    def _note_outage(self, outage: Outage) -> None:
+        """Say on each job whose writes were kept that the store was away, and why."""
+        for job_id, n in outage.kept.items():
+            self._emit(job_id, "store",
+                       f"the job store could not be reached for {outage.duration_s:.1f} s "
+                       f"({outage.error}); {n} of this job's writes were kept and made when "
+                       "it came back",
+                       {"outage_s": round(outage.duration_s, 3), "kept": n,
+                        "error": outage.error})
 
     def _work(self, job_id: str, options: dict, reference: dict | None,
               cancel: threading.Event) -> None:
@@ -353,7 +380,9 @@ class JobManager:
         activate_at = None
         drift_exceeded = False
         try:
-            self.store.update_job(job_id, state="running", started_at=self.clock())
+            started_at = self.clock()
+            self._write(job_id, lambda: self.store.update_job(job_id, state="running",
+                                                              started_at=started_at))
             self.changes += 1
             if cancel.is_set():
                 cause = cancel_cause(cancel) or "cancelled"
@@ -368,17 +397,16 @@ class JobManager:
         except Exception as e:  # a bug in the runner or the service: the job fails, never the API
             log.error("job %s failed unexpectedly:\n%s", job_id, traceback.format_exc())
             fields = {"state": "failed", "error": f"{type(e).__name__}: {e}"}
-        archived = False
         try:
             self._emit(job_id, "log", f"job {fields['state']}", {"state": fields["state"]})
             if activate_at is not None:
-                self.store.set_meta("drift_flag", None)
+                self._write(job_id, lambda: self.store.set_meta("drift_flag", None))
             archived = self._archive_fields(job_id, fields)
-            if not self.store.finish_job(job_id, activate_at=activate_at,
-                                         finished_at=self.clock(), **fields):
-                archived = False
-                log.warning("job %s: ended %s but another process had already closed it",
-                            job_id, fields["state"])
+            end = {"finished_at": self.clock(), **fields}
+            self._write(job_id,
+                        lambda: self.store.finish_job(job_id, activate_at=activate_at, **end),
+                        then=lambda closed: self._ended(job_id, fields["state"], closed,
+                                                        archived))
         except Exception:
             log.error("job %s: cannot record its end:\n%s", job_id, traceback.format_exc())
         finally:
@@ -388,10 +416,17 @@ class JobManager:
                 self._threads.pop(job_id, None)
                 self.changes += 1
                 self._done.notify_all()
-        if archived:
-            self.archiver.wake()
         if drift_exceeded and self.config.api.verify.on_drift == "recalibrate":
-            self._recalibrate_after(job_id)
+            self._recalibrate_after(job_id, fields.get("note"))
+
+    def _ended(self, job_id: str, state: str, closed: bool, archived: bool) -> None:
+        """Once a job's end is in the store: wake the archiver for its log, or say that
+        another process had closed the job first."""
+        if not closed:
+            log.warning("job %s: ended %s but another process had already closed it",
+                        job_id, state)
+        elif archived:
+            self.archiver.wake()
 
     def _archive_fields(self, job_id: str, fields: dict) -> bool:
         """Add to a job's final ``fields`` the columns marking its log ``pending`` for the
@@ -400,8 +435,7 @@ class JobManager:
         if self.archiver is None:
             return False
         try:
-            mcap = fields.get("mcap_path") or (self.store.get_job(job_id) or {}).get(
-                "mcap_path")
+            mcap = fields.get("mcap_path") or self._mcap.get(job_id)
             archive_fields = self.archiver.enqueue_fields(job_id, mcap)
             if archive_fields:
                 self.archiver.announce(job_id, archive_fields["archive_key"])
@@ -484,27 +518,31 @@ class JobManager:
         )
         record = {"job_id": job_id, "translation_mm": mm, "rotation_deg": deg,
                   "exceeded": exceeded, "at": self.clock()}
-        self.store.set_meta("last_drift", record)
+        self._write(job_id, lambda: self.store.set_meta("last_drift", record))
         if not exceeded:
             note = f"{figures}: within limits"
         elif verify.on_drift == "flag":
-            self.store.set_meta("drift_flag", record)
+            self._write(job_id, lambda: self.store.set_meta("drift_flag", record))
             note = f"{figures}: exceeded; flagged, the active transform is unchanged"
         else:
             note = f"{figures}: exceeded; recalibrating"
         self._emit(job_id, "log", note, {"drift": drift})
         return exceeded, note
 
-    def _recalibrate_after(self, verify_id: str) -> None:
+    def _recalibrate_after(self, verify_id: str, verify_note: str | None) -> None:
         try:
             new_id = self.start("calibrate", trigger=f"drift:{verify_id}")
-        except RobotBusyError as e:
+        except (RobotBusyError, StoreError) as e:
             note = f"drift exceeded but no recalibration started: {e}"
-            self.store.set_meta("drift_flag", self.store.get_meta("last_drift"))
+            try:
+                self.store.set_meta("drift_flag", self.store.get_meta("last_drift"))
+            except StoreError:
+                log.error("job %s: %s; the drift is not flagged either (the store is down)",
+                          verify_id, note)
         else:
             note = f"drift exceeded: recalibration job {new_id} started"
-        job = self.store.get_job(verify_id)
-        self.store.update_job(verify_id, note=f"{job['note']}; {note}" if job else note)
+        full = f"{verify_note}; {note}" if verify_note else note
+        self._write(verify_id, lambda: self.store.update_job(verify_id, note=full))
         self._emit(verify_id, "log", note)
 
     # the operator's approval, stage by stage (``"confirm": true``) ------------------------
@@ -528,17 +566,18 @@ class JobManager:
             waiting = _Waiting(stage)
             event = waiting.event
             if stage == "plan":
-                self.store.set_meta(_plan_key(job_id), {
-                    "plan": jsonable(doc.get("plan", doc)),
-                    "preview_path": None if preview_path is None else str(preview_path)})
+                shown = {"plan": jsonable(doc.get("plan", doc)),
+                         "preview_path": None if preview_path is None else str(preview_path)}
+                self._write(job_id, lambda: self.store.set_meta(_plan_key(job_id), shown))
             details = {k: v for k, v in doc.items() if k not in ("stage", "summary", "plan")}
-            self.store.set_meta(_approval_key(job_id), jsonable({
+            asked = jsonable({
                 "stage": stage, "summary": summary, "details": details,
                 "has_preview": preview_path is not None, "timeout_s": timeout_s,
-                "requested_at": now, "deadline_at": now + timeout_s}))
+                "requested_at": now, "deadline_at": now + timeout_s})
+            self._write(job_id, lambda: self.store.set_meta(_approval_key(job_id), asked))
             with self._lock:
                 self._approvals[job_id] = waiting
-            self.store.update_job(job_id, state="awaiting_approval")
+            self._write(job_id, lambda: self.store.update_job(job_id, state="awaiting_approval"))
             plan = stage == "plan"
             what = "the plan" if plan else f"the {stage} moves"
             self._emit(job_id, "awaiting_approval",
@@ -559,7 +598,7 @@ class JobManager:
                         request_cancel(cancel, cause)
                         return Approval(False, by=f"nobody within {timeout_s:g} s "
                                                   "(run.approval_timeout_s)")
-                self.store.update_job(job_id, state="running")
+                self._write(job_id, lambda: self.store.update_job(job_id, state="running"))
                 self._emit(job_id, "log", f"{what} approved by {waiting.by}",
                            {"state": "running", "approved": stage, "by": waiting.by})
                 return Approval(True, by=waiting.by)
@@ -567,7 +606,7 @@ class JobManager:
                 with self._lock:
                     if job_id in self._approvals and self._approvals[job_id].event is event:
                         self._approvals.pop(job_id)
-                self.store.set_meta(_approval_key(job_id), None)
+                self._write(job_id, lambda: self.store.set_meta(_approval_key(job_id), None))
 
         return gate
 

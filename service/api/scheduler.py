@@ -35,6 +35,7 @@ from service.api.jobs import (
     ServiceStoppingError,
 )
 from service.api.store import Store
+from service.api.store_errors import StoreError
 
 log = logging.getLogger("handeye.scheduler")
 
@@ -327,11 +328,21 @@ class Scheduler:
         self._stop.clear()
 
         def loop() -> None:
+            down: str | None = None
             while not self._stop.wait(interval_s):
                 try:
                     self.tick()
+                except StoreError as e:  # nothing fires until the store is back
+                    if str(e) != down:
+                        log.warning("scheduler: the store cannot be used (%s); schedules "
+                                    "wait", e)
+                    down = str(e)
+                    continue
                 except Exception:
                     log.exception("scheduler tick failed")
+                if down is not None:
+                    log.info("scheduler: the store is back")
+                    down = None
 
         self._thread = threading.Thread(target=loop, name="handeye-scheduler", daemon=True)
         self._thread.start()

@@ -50,6 +50,9 @@ EVENT_KINDS: dict[str, str] = {
     "archive": "the run log's upload to the archive (archive.url): data.archive_state "
                "pending (waits; retried with backoff while the store is down) or uploaded "
                "(data.archive_key, data.archive_sha256)",
+    "store": "the job store (api.store) could not be reached during the run: data.outage_s "
+             "[s], data.error, and data.kept, how many of this job's writes were kept in "
+             "memory and made once it was back",
     "end": "the last event: data.state (a final job state) and data.error; the stream closes",
 }
 """Every SSE ``event:`` kind of ``/calibrations/{id}/events`` and what it means."""

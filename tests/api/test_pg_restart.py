@@ -153,3 +153,46 @@ def test_a_use_whose_connection_broke_is_made_once_more_on_a_new_one(url, store)
     assert store._conn.run(work) == 42
     assert len(pids) == 2 and pids[0] != pids[1]
 
+
+def _until(predicate, what: str, timeout_s: float = 20.0) -> None:
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"not {what} within {timeout_s:g} s")
+        time.sleep(0.02)
+
+
+def test_a_run_goes_on_while_the_store_is_down_and_its_writes_land_in_order_once_back(
+        pg_server_of_own, url, tmp_path):
+    from .server_fixtures import Cell, FakeRunner
+
+    cell = Cell(tmp_path, runner=FakeRunner(block=True), cell_id="cell-a", store=url)
+    cell.jobs.backlog.retry_s = 0.05
+    job_id = cell.start()
+    assert cell.runner.started.wait(10)
+    pg_server_of_own.stop()
+    try:
+        cell.runner.release.set()  # the run ends while the store is down
+        _until(lambda: cell.jobs.active_job_id is None, "ended")
+        health = cell.client.get("/health").json()
+        assert health["status"] == "store_down" and health["store"]["writes_kept"] >= 4
+        answer = cell.client.get(f"/calibrations/{job_id}")
+        assert answer.status_code == 503
+        assert "api.store" in answer.json()["detail"] and "kept" in answer.json()["detail"]
+    finally:
+        pg_server_of_own.start()
+    _until(lambda: cell.jobs.backlog.pending == 0, "written")
+    job = cell.client.get(f"/calibrations/{job_id}").json()
+    assert job["state"] == "succeeded" and cell.client.get("/transform").json()["job_id"] == job_id
+    events = cell.app.state.store.events(job_id)
+    n = cell.config.plan.n_poses
+    assert [e["message"] for e in events[:-1]] == [
+        "bootstrap: a few small rotations", "pose 1 of " + str(n), f"pose {n} of {n}",
+        "accepted", "job succeeded"]
+    assert events[-1]["kind"] == "store" and events[-1]["data"]["kept"] >= 4
+    assert "could not be reached" in events[-1]["message"]
+    assert cell.client.get("/health").json()["store"] == {
+        "reachable": True, "error": None, "writes_kept": 0}
+    cell.app.state.store.close()
