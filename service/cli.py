@@ -494,11 +494,15 @@ def _kinematics_lines(k: dict, travel_s: float | None) -> list[str]:
 
 # --- calibrate --------------------------------------------------------------
 def cmd_calibrate(args: argparse.Namespace) -> int:
+    from service.api.stores import check_archive
     from service.config import check_output, config_text, load_config
     from service.run.runner import RunOptions, run_calibration
 
     cfg = load_config(args.config)
     check_output(cfg, args.config, args.out)
+    archive_warning = check_archive(cfg, args.config, reachable=False)
+    if archive_warning:  # the store is down: the run goes on, its upload is tried at its end
+        print(f"handeye: warning: {archive_warning}", file=sys.stderr, flush=True)
     opts = RunOptions(
         mode="dry_run" if args.dry_run else "calibrate", n_poses=args.n_poses,
         speed_scale=args.speed_scale, out_dir=Path(args.out) if args.out else None,
@@ -536,6 +540,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         outcome = run_calibration(cfg, config_text(args.config), opts, on_event, cancel)
     if bar_state.get("bar") is not None:
         bar_state["bar"].close()
+    archived = _archive_run_log(cfg, outcome.mcap_path)
     if outcome.state != "succeeded":
         print(f"handeye: calibration {outcome.state}: {outcome.error}", file=sys.stderr)
         if outcome.mcap_path and outcome.frames == 0:
@@ -546,7 +551,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         return for_run(outcome.state, outcome.failure, None, args.dry_run)
     res = outcome.result
     if args.json:
-        print(_dump(res))
+        print(_dump(res if archived is None else {**res, "archive": archived}))
     elif res.get("dry_run"):
         print("dry run: checks " + ", ".join(f"{k}={v}" for k, v in res["checks"].items()))
         if res.get("plan"):
@@ -558,6 +563,21 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     else:
         print(_summary(res, title=f"handeye calibrate {args.config}"))
     return for_run(outcome.state, None, bool(res.get("accepted")), bool(res.get("dry_run")))
+
+
+def _archive_run_log(cfg, mcap_path: str | Path | None) -> dict | None:
+    """Upload the run's log to ``archive.url`` (none: ``None``), saying on stderr where it
+    went or why it did not; the archive record (``service.api.archiver.archive_record``'s
+    keys). The run's outcome and exit code never depend on it; the local log stays."""
+    from service.api.archiver import upload_run_log
+    from service.log.archive import from_config
+
+    archive = from_config(cfg)
+    if archive is None or not mcap_path or not Path(mcap_path).is_file():
+        return None
+    record = upload_run_log(cfg, archive, mcap_path)
+    print(f"handeye: archive: {record.pop('message')}", file=sys.stderr, flush=True)
+    return record
 
 
 @contextlib.contextmanager

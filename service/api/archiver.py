@@ -13,7 +13,9 @@ upload is verified (read back, SHA-256 compared) and the run ended more than
 that the stored object still carries that SHA-256.
 
 Object keys: ``<prefix>/<cell.id>/<job id>/<log file name>`` (no cell part
-without a ``cell.id``).
+without a ``cell.id``; :func:`log_key`). ``handeye calibrate`` uploads its run's
+log once at the run's end through the same key and upload (:func:`upload_run_log`),
+with the run's id (the log's file stem) in place of the job id.
 """
 
 from __future__ import annotations
@@ -33,7 +35,38 @@ log = logging.getLogger("handeye.archive")
 
 PENDING = "pending"
 UPLOADED = "uploaded"
+FAILED = "failed"
 DAY_S = 86400.0
+
+
+def log_key(config: Any, archive: Archive, run_id: str, mcap_path: str | Path) -> str:
+    """The object key of run ``run_id``'s log ``mcap_path`` (a job's id in the service,
+    the log's file stem for ``handeye calibrate``)."""
+    return archive.location.key(config.cell.id or "", run_id, Path(mcap_path).name)
+
+
+def uploaded_message(url: str, digest: str) -> str:
+    return f"the run log is archived as {url} (SHA-256 {digest})"
+
+
+def upload_run_log(config: Any, archive: Archive, mcap_path: str | Path) -> dict:
+    """Upload a run's log once, outside the service (``handeye calibrate``): what happened,
+    as :func:`archive_record` says it for a job (``state`` ``uploaded``, or ``failed`` with
+    the ``error``; ``message`` one line to show). Never raises for the archive: a run never
+    fails because of it."""
+    key = log_key(config, archive, Path(mcap_path).stem, mcap_path)
+    url = archive.location.url(key)
+    record = {"state": FAILED, "key": key, "url": url, "sha256": None, "attempts": 1,
+              "error": None, "uploaded_at": None, "local_removed": False}
+    try:
+        digest = archive.upload(mcap_path, key)
+    except ArchiveError as e:
+        return {**record, "error": str(e),
+                "message": f"the run log was not uploaded to {url}: {e}; it stays at "
+                           f"{mcap_path} (nothing retries it; copy it to that key once the "
+                           "store is back)"}
+    return {**record, "state": UPLOADED, "sha256": digest, "uploaded_at": time.time(),
+            "message": uploaded_message(url, digest)}
 
 
 class Archiver:
@@ -66,8 +99,7 @@ class Archiver:
 
     def key_for(self, job_id: str, mcap_path: str) -> str:
         """The object key of job ``job_id``'s log ``mcap_path``."""
-        cell = self.config.cell.id or ""
-        return self.archive.location.key(cell, job_id, Path(mcap_path).name)
+        return log_key(self.config, self.archive, job_id, mcap_path)
 
     def enqueue_fields(self, job_id: str, mcap_path: str | None) -> dict:
         """The job columns that mark its log ``pending`` (empty without a log file)."""
@@ -159,7 +191,7 @@ class Archiver:
         self.store.update_job(job_id, archive_state=UPLOADED, archive_sha256=digest,
                               archive_uploaded_at=self.clock(), archive_error=None,
                               archive_next_at=None)
-        self.emit(job_id, "archive", f"the run log is archived as {url} (SHA-256 {digest})",
+        self.emit(job_id, "archive", uploaded_message(url, digest),
                   {"archive_state": UPLOADED, "archive_key": key, "archive_sha256": digest})
         log.info("archive: job %s: log stored as %s", job_id, url)
         return 1

@@ -1,17 +1,20 @@
 """The archive through the command line (real s3proxy): `check-config --writes` and `serve`
-refuse a bad archive.url in one line (exit 2), `replay` and `report` take an s3:// key."""
+refuse a bad archive.url in one line (exit 2), `replay` and `report` take an s3:// key,
+`calibrate` uploads its run's log and never fails because the archive is down."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import yaml
 
-from service.log.archive import Archive
+from service.log.archive import Archive, sha256_file
 from tests.api.server_fixtures import sim_doc
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -121,3 +124,51 @@ def test_serve_starts_with_a_warning_when_the_store_does_not_answer(s3_server, t
         assert "uploads wait until it is back" in server.log()
     finally:
         server.stop()
+
+
+def _calibrate(tmp_path: Path, url: str, env: dict[str, str], *extra: str
+               ) -> subprocess.CompletedProcess:
+    """``handeye calibrate --json`` of the sim cell ``cell-cli`` with ``archive.url: url``."""
+    doc = sim_doc(tmp_path)
+    doc["archive"] = {"url": url, "connect_timeout_s": 1.0}
+    doc["cell"] = {"id": "cell-cli"}
+    doc["sim"]["time_scale"] = 50.0
+    path = tmp_path / "cell.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return _cli("calibrate", "--config", str(path), "--json", *extra, env=env)
+
+
+def test_calibrate_uploads_its_run_log_with_its_sha256_and_keeps_the_local_copy(
+        s3_server, s3_env, tmp_path):
+    r = _calibrate(tmp_path, f"s3://{s3_env}/fleet", s3_server.env(), "--dry-run")
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout)
+    log, record = Path(out["mcap_path"]), out["archive"]
+    assert record["state"] == "uploaded" and record["error"] is None
+    assert record["key"] == f"fleet/cell-cli/{log.stem}/{log.name}"
+    head = s3_server.client().head_object(Bucket=s3_env, Key=record["key"])
+    assert log.is_file() and head["Metadata"]["sha256"] == record["sha256"] == sha256_file(log)
+    assert f"archive: the run log is archived as s3://{s3_env}/{record['key']}" in r.stderr
+
+
+@pytest.mark.slow
+def test_a_calibration_succeeds_while_the_archive_is_down_and_says_its_log_stays_local(
+        s3_server, tmp_path):
+    from tests.s3_fixtures import free_port
+
+    env = {**s3_server.env(), "AWS_ENDPOINT_URL": f"http://127.0.0.1:{free_port()}"}
+    r = _calibrate(tmp_path, "s3://bucket/runs", env, "--n-poses", "6")
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout)
+    log = Path(out["mcap_path"])
+    assert out["accepted"] is True and log.is_file()
+    assert out["archive"]["state"] == "failed" and "store not reachable" in out["archive"]["error"]
+    [said] = [ln for ln in r.stderr.splitlines() if ln.startswith("handeye: archive: ")]
+    assert "was not uploaded" in said and f"it stays at {log}" in said
+
+
+def test_calibrate_refuses_a_missing_bucket_before_the_arm_moves(s3_server, tmp_path):
+    r = _calibrate(tmp_path, "s3://no-such-bucket-here/runs", s3_server.env())
+    line = _one_error_line(r)
+    assert "archive.url: " in line and "no bucket 'no-such-bucket-here'" in line
+    assert not list(tmp_path.rglob("*.mcap"))
