@@ -1,11 +1,9 @@
 // The handeye dashboard: plain JavaScript against the service's own REST API.
-// The token is asked once and kept for this browser tab (sessionStorage).
+// The token and the requests that carry it: token.js (loaded first, shared with the fleet page).
 "use strict";
 
 const $ = (id) => document.getElementById(id);
-const TOKEN_KEY = "handeye-token";
 const FRAME_PERIOD_MS = 100;
-let token = sessionStorage.getItem(TOKEN_KEY) || "";
 let health = null;
 let currentJob = null;
 let following = null;
@@ -19,40 +17,6 @@ let robotChecked = null;  // the robot pill from the last cell check: {text, kin
 let reachable = true;     // the last request reached the service
 let lostJob = null;       // the job whose event stream broke when the service went away
 let endSeen = null;       // the job whose stream delivered its `end` event
-
-function askToken() {
-  const t = window.prompt("API token of this service (on the service's computer: handeye token)");
-  if (t && t.trim()) {
-    token = t.trim();
-    sessionStorage.setItem(TOKEN_KEY, token);
-    return true;
-  }
-  return false;
-}
-
-async function api(path, options = {}, retried = false) {
-  const headers = Object.assign({}, options.headers || {});
-  if (token) headers["Authorization"] = "Bearer " + token;
-  let body = options.body;
-  if (options.method && options.method !== "GET" && options.method !== "DELETE") {
-    headers["Content-Type"] = "application/json";
-    body = JSON.stringify(body === undefined ? {} : body);
-  }
-  const resp = await fetch(path, { method: options.method || "GET", headers, body });
-  if (resp.status === 401 && !retried && askToken()) return api(path, options, true);
-  return resp;
-}
-
-async function apiJson(path, options = {}) {
-  const resp = await api(path, options);
-  let data = null;
-  try { data = await resp.json(); } catch (e) { data = null; }
-  if (!resp.ok) {
-    const detail = data && data.detail ? (typeof data.detail === "string" ? data.detail : JSON.stringify(data.detail)) : resp.statusText;
-    throw new Error(`${resp.status}: ${detail}`);
-  }
-  return data;
-}
 
 function showMessage(text, kind = "") {
   const m = $("message");

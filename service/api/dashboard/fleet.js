@@ -1,36 +1,11 @@
 // The fleet page: every cell of the store this service reads (GET /fleet.json), most urgent
 // first, one card each. Plain JavaScript, nothing loaded from elsewhere (the cell may be
-// offline). The token is asked once and kept for this browser tab, as on the dashboard.
+// offline). The token and its requests: token.js (loaded first, shared with the dashboard).
 "use strict";
 
 const $ = (id) => document.getElementById(id);
-const TOKEN_KEY = "handeye-token";
 const REFRESH_MS = 30000;
 const SVG = "http://www.w3.org/2000/svg";
-let token = sessionStorage.getItem(TOKEN_KEY) || "";
-
-function askToken() {
-  const t = window.prompt("API token of this service (on the service's computer: handeye token)");
-  if (t && t.trim()) {
-    token = t.trim();
-    sessionStorage.setItem(TOKEN_KEY, token);
-    return true;
-  }
-  return false;
-}
-
-async function getJson(path, retried = false) {
-  const headers = token ? { Authorization: "Bearer " + token } : {};
-  const resp = await fetch(path, { headers });
-  if (resp.status === 401 && !retried && askToken()) return getJson(path, true);
-  let data = null;
-  try { data = await resp.json(); } catch (e) { data = null; }
-  if (!resp.ok) {
-    const detail = data && data.detail ? (typeof data.detail === "string" ? data.detail : JSON.stringify(data.detail)) : resp.statusText;
-    throw new Error(`${resp.status}: ${detail}`);
-  }
-  return data;
-}
 
 function el(tag, cls, text) {
   const e = document.createElement(tag);
@@ -178,7 +153,7 @@ function summary(doc) {
 
 async function refresh() {
   try {
-    const doc = await getJson("/fleet.json");
+    const doc = await apiJson("/fleet.json");
     $("cells").replaceChildren(...doc.cells.map(card));
     $("empty").hidden = doc.cells.length > 0;
     summary(doc);
