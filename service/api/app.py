@@ -322,6 +322,12 @@ class StoreHealthOut(BaseModel):
                              "store cannot be reached; made, in order, once it is back")
 
 
+class ArchiveHealthOut(BaseModel):
+    url: str = Field(description="where run logs go: archive.url (s3://bucket/prefix)")
+    backlog_runs: int | None = Field(description="runs whose log waits for its upload "
+                                     "(null: the job store cannot be read)")
+
+
 class HealthOut(BaseModel):
     status: Literal["ok", "store_down"] = Field(
         description="ok, or store_down: the job store cannot be reached (runs already going "
@@ -340,6 +346,8 @@ class HealthOut(BaseModel):
     auth_required: bool = Field(description="state changes need the bearer token (always)")
     version: str
     store: StoreHealthOut
+    archive: ArchiveHealthOut | None = Field(description="the run-log archive (null: none "
+                                             "configured, logs stay in output.dir)")
 
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -1302,9 +1310,12 @@ def create_app(
         authorization = request.headers.get("authorization")
         if authorization is not None and not is_token_header(authorization):
             raise HTTPException(401, "wrong bearer token", headers={"WWW-Authenticate": "Bearer"})
+        backlog = None
         try:
             queued, flagged, error = (scheduler.queued_runs(),
                                       bool(store.get_meta("drift_flag")), None)
+            if archive is not None:
+                backlog = store.archive_backlog()
         except StoreError as e:  # alive all the same: a running job's writes wait
             queued, flagged, error = [], None, str(e)
         return {
@@ -1315,6 +1326,8 @@ def create_app(
             "auth_required": True, "version": version,
             "store": {"reachable": error is None, "error": error,
                       "writes_kept": jobs.backlog.pending},
+            "archive": None if archive is None else {
+                "url": archive.location.url(archive.location.prefix), "backlog_runs": backlog},
         }
 
     @app.get("/metrics", response_class=PlainTextResponse, tags=["service"],

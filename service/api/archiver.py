@@ -65,7 +65,8 @@ def upload_run_log(config: Any, archive: Archive, mcap_path: str | Path) -> dict
                 "message": f"the run log was not uploaded to {url}: {e}; it stays at "
                            f"{mcap_path} (nothing retries it; copy it to that key once the "
                            "store is back)"}
-    return {**record, "state": UPLOADED, "sha256": digest, "uploaded_at": time.time(),
+    return {**record, "state": UPLOADED, "sha256": digest, "attempts": 0,
+            "uploaded_at": time.time(),
             "message": uploaded_message(url, digest)}
 
 

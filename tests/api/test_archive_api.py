@@ -281,3 +281,20 @@ def test_the_log_of_a_job_interrupted_by_a_restart_is_archived_too(s3_env, tmp_p
     assert job["state"] == "interrupted" and job["archive"]["state"] == "pending"
     cell.archiver.tick()
     assert cell.job("j-old")["archive"]["sha256"] == _sha256(out_dir / "run-1-calibrate.mcap")
+
+
+def test_health_names_the_archive_and_counts_the_logs_that_wait_for_their_upload(
+        s3_env, tmp_path):
+    cell = ArchiveCell(tmp_path, s3_env)
+    assert cell.client.get("/health").json()["archive"] == {
+        "url": f"s3://{s3_env}/runs", "backlog_runs": 0}
+    cell.run()
+    assert cell.client.get("/health").json()["archive"]["backlog_runs"] == 1
+    assert cell.archiver.tick() == 1
+    assert cell.client.get("/health").json()["archive"]["backlog_runs"] == 0
+
+
+def test_health_has_no_archive_without_archive_url(tmp_path):
+    from .server_fixtures import Cell
+
+    assert Cell(tmp_path).client.get("/health").json()["archive"] is None

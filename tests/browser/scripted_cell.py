@@ -12,12 +12,15 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
+import yaml
+
 from service.api.app import create_app
+from service.config import parse_config
 from service.run.acceptance import acceptance_verdict, drift_verdict
 from service.run.events import Event
 from service.uncertainty_basis import predicted_figures, sigma_block
 from tests.api.http_fixtures import ThreadServer, free_loopback_address
-from tests.api.server_fixtures import FakeClock, canned_result, sim_config
+from tests.api.server_fixtures import FakeClock, canned_result, sim_doc
 
 TOKEN = "scripted-dashboard-token-0123456789"
 PREDICTED = {"translation_mm_1sigma": 0.079, "rotation_deg_1sigma": 0.0061}
@@ -100,14 +103,18 @@ class ScriptedRunner:
 class ScriptedCell:
     """The app on a temp database with a :class:`ScriptedRunner`, a fake clock (the scheduler
     ticks when the test says) and a real HTTP server; :meth:`restart` serves a new app on the
-    same address and database (a restart of the service)."""
+    same address and database (a restart of the service). ``sections`` replace top-level
+    sections of the config (e.g. ``archive``)."""
 
-    def __init__(self, tmp_path: Path):
+    def __init__(self, tmp_path: Path, **sections: dict):
         self.tmp_path = tmp_path
         self.host, self.port = free_loopback_address()
         self.clock = FakeClock()
         self.runner = ScriptedRunner()
-        self.config, self.text = sim_config(tmp_path, token=TOKEN)
+        doc = sim_doc(tmp_path, token=TOKEN)
+        doc.update(sections)
+        self.text = yaml.safe_dump(doc)
+        self.config = parse_config(doc, source="cell.yaml")
         self.auth = {"Authorization": f"Bearer {TOKEN}"}
         self.server: ThreadServer | None = None
         self.app = None

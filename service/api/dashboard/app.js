@@ -17,6 +17,9 @@ let robotChecked = null;  // the robot pill from the last cell check: {text, kin
 let reachable = true;     // the last request reached the service
 let lostJob = null;       // the job whose event stream broke when the service went away
 let endSeen = null;       // the job whose stream delivered its `end` event
+let archiveShown = null;  // {id, state}: the ended job whose run log the run view shows
+let backlogSeen = null;   // the archive backlog the history was last drawn with
+let historyPending = false;  // a row of the history shows a log waiting for its upload
 
 function showMessage(text, kind = "") {
   const m = $("message");
@@ -45,7 +48,9 @@ function age(iso) {
 async function refreshStatus() {
   try {
     health = await apiJson("/health");
-    pill("st-service", `service ${health.version}`, "ok");
+    if (health.status === "store_down") pill("st-service", `service ${health.version}: job store unreachable`, "bad");
+    else pill("st-service", `service ${health.version}`, "ok");
+    showBacklog(health.archive);
     if (health.robot_busy) pill("st-robot", "robot: running a job", "warn");
     else if (robotChecked) pill("st-robot", `${robotChecked.text} · idle (checked ${age(robotChecked.at)} ago)`, robotChecked.kind);
     else pill("st-robot", "robot: idle (not checked yet)", "");
@@ -71,6 +76,54 @@ async function refreshStatus() {
     const list = all.filter((s) => s.enabled && s.next_run_at).sort((a, b) => a.next_run_at.localeCompare(b.next_run_at));
     pill("st-schedule", list.length ? `next: ${list[0].name} ${new Date(list[0].next_run_at).toLocaleString()}` : "no schedule", "");
     updateScheduleTimes(all);
+  }
+}
+
+// --- the run logs in the archive (archive.url) ----------------------------------
+
+// what a job's archive record says: {state, kind, short (the history), text (the run view)}
+function archiveState(a) {
+  if (!a) return null;
+  const where = a.url || a.key;
+  if (a.state === "uploaded") {
+    return { state: a.state, kind: "ok", short: `archived · ${a.key}`,
+             text: `run log archived as ${where}` + (a.local_removed ? " (the local copy was removed)" : "") };
+  }
+  if (a.state === "pending") {
+    const tries = a.attempts ? `${a.attempts} failed ${a.attempts === 1 ? "attempt" : "attempts"}: ${operatorText(a.error)}` : "";
+    return { state: a.state, kind: "warn", short: "upload pending" + (a.attempts ? ` (${a.attempts} failed)` : ""),
+             text: `run log waits for its upload to ${where}` + (tries ? ` (${tries}; retried with backoff)` : "") };
+  }
+  const why = operatorText(a.error) || a.state;
+  return { state: a.state, kind: "bad", short: `upload ${a.state}`, text: `run log not archived: ${why}` };
+}
+
+function showArchive(job) {
+  // the ended job's run log: archived (its key), waiting for the upload, or not archived
+  const box = $("run-archive");
+  const s = archiveState(job && job.archive);
+  archiveShown = s ? { id: job.id, state: s.state } : null;
+  box.hidden = !s;
+  if (!s) return;
+  box.textContent = s.text;
+  box.className = "run-archive " + s.kind;
+  box.dataset.archive = s.state;
+}
+
+async function showBacklog(archive) {
+  // the header's archive pill; while a log shown waits for its upload, or when the backlog
+  // changed, the history and the run view are read again
+  $("st-archive").hidden = !archive;
+  if (!archive) return;
+  const n = archive.backlog_runs;
+  if (n === null) pill("st-archive", "archive: backlog unknown (the job store cannot be read)", "bad");
+  else if (n === 0) pill("st-archive", "archive: every run log uploaded", "ok");
+  else pill("st-archive", `archive: ${n} run ${n === 1 ? "log waits" : "logs wait"} for upload`, "warn");
+  $("st-archive").dataset.backlog = n === null ? "" : String(n);
+  if (n !== backlogSeen || historyPending) refreshHistory();
+  backlogSeen = n;
+  if (archiveShown && archiveShown.state === "pending" && !currentJob) {
+    try { showArchive(await apiJson(`/calibrations/${archiveShown.id}`)); } catch (e) { /* next time */ }
   }
 }
 
@@ -152,6 +205,7 @@ function resetRunView(job) {
   $("live-empty").hidden = false;
   $("live-label").textContent = "no frames yet";
   showMessage("");
+  showArchive(null);
   const info = $("job-info");
   info.hidden = !job;
   if (job) {
@@ -456,6 +510,7 @@ async function finishJob(id) {
   try {
     const job = await apiJson(`/calibrations/${id}`);
     showMessage(endBanner(job), job.state === "succeeded" ? "ok" : "bad");
+    showArchive(job);
     if (job.result && job.result.setup) showResult(job);
   } catch (e) {
     if (isNetworkError(e)) { lostJob = id; unreachable(); return; }
@@ -656,7 +711,9 @@ async function refreshHistory() {
   let page;
   try { page = await apiJson("/calibrations?limit=50"); } catch (e) { return; }
   const body = $("history-table").querySelector("tbody");
+  const ticked = new Set(picked().map((tr) => tr.dataset.id));  // a redraw keeps the ticks
   body.innerHTML = "";
+  historyPending = page.items.some((job) => job.archive && job.archive.state === "pending");
   for (const job of page.items) {
     const tr = document.createElement("tr");
     tr.dataset.id = job.id;
@@ -670,10 +727,15 @@ async function refreshHistory() {
       `${job.mode} · ${triggerText(job.trigger)}`, job.state + (job.active ? " · active" : ""),
       stat.translation_mm_1sigma !== undefined ? `${stat.translation_mm_1sigma.toFixed(3)} mm / ${stat.rotation_deg_1sigma.toFixed(4)} deg` : "",
       verdict ? verdict.short : "",
+      (archiveState(job.archive) || { short: "" }).short,
       "",
     ];
     tr.innerHTML = cells.map((c) => `<td></td>`).join("");
     cells.forEach((c, i) => { if (i === 0) tr.children[i].innerHTML = c; else tr.children[i].textContent = c; });
+    const logCell = tr.children[6];
+    const arc = archiveState(job.archive);
+    logCell.className = "archive" + (arc ? " " + arc.kind : "");
+    if (arc) { logCell.title = arc.text; logCell.dataset.archive = arc.state; }
     const actions = tr.lastChild;
     if (job.mode === "calibrate" && job.state === "succeeded" && r.accepted && !job.active) {
       const b = document.createElement("button");
@@ -689,6 +751,7 @@ async function refreshHistory() {
       actions.appendChild(rep);
     }
     tr.querySelector(".pick").onchange = updateCompare;
+    tr.querySelector(".pick").checked = ticked.has(job.id) && !tr.querySelector(".pick").disabled;
     tr.dataset.matrix = cameraName(r) ? JSON.stringify(r[cameraName(r)]) : "";
     body.appendChild(tr);
   }
