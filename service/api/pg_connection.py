@@ -120,6 +120,9 @@ class PgConnection:
         try:
             if self._on_connect is not None:
                 self._on_connect(db, previous_pid)
+        except psycopg.Error as e:  # the server went away again, between connect and lock
+            db.close()
+            raise StoreError(one_line(e)) from None
         except BaseException:
             db.close()
             raise

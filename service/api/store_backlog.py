@@ -122,6 +122,11 @@ class StoreBacklog:
             except StoreError as e:
                 self._outage.error = str(e)
                 return
+            except Exception:  # noqa: BLE001 - a write the store refuses for good (a bug)
+                self._kept.popleft()  # would block every write behind it forever
+                log.exception("store: a kept write of job %s was refused; dropped",
+                              first.job_id)
+                continue
             self._kept.popleft()
             if first.then is not None:
                 try:
