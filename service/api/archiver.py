@@ -131,11 +131,16 @@ class Archiver:
         self._stop.clear()
 
         def loop() -> None:
+            down: str | None = None  # said once per outage of the job store
             while not self._stop.is_set():
                 try:
                     self.tick()
+                    down = None
                 except StoreError as e:  # the job store is down: the uploads wait for it
-                    log.warning("archive: the job store cannot be used (%s); uploads wait", e)
+                    if str(e) != down:
+                        log.warning("archive: the job store cannot be used (%s); uploads "
+                                    "wait", e)
+                    down = str(e)
                 except Exception:  # noqa: BLE001 - never let the thread die on a bug
                     log.error("archive: tick failed:\n%s", traceback.format_exc())
                 self._wake.wait(period)
