@@ -120,6 +120,7 @@ MAX_EVENT_ID = 2**63 - 1  # SQLite's largest row id
 SSE_HEARTBEAT_S = 15.0
 CANCEL_WAIT_S = 10.0
 SSE_STOP_WAIT_S = 3.0
+SSE_STORE_RETRY_S = 0.5  # how often an event stream looks again while the store is down
 
 
 def _version() -> str:
@@ -1502,13 +1503,27 @@ def _sse_frame(kind: str, data: dict, event_id: int | None = None) -> str:
 async def _sse(store: Store, jobs: JobManager, job_id: str, after: int,
                view: Callable[[dict], dict] = lambda d: d) -> AsyncIterator[str]:
     """The stream of one job; when the service stops, ``end`` once the job has ended (or
-    after ``SSE_STOP_WAIT_S``, within uvicorn's graceful drain)."""
+    after ``SSE_STOP_WAIT_S``, within uvicorn's graceful drain). While the job store cannot
+    be read the stream stays open and waits: the job's writes are kept meanwhile
+    (:mod:`service.api.store_backlog`) and sent, in order, once the store is back."""
     last_beat = time.monotonic()
     stop_deadline: float | None = None
     while True:
         seen = jobs.changes
-        state, error = store.job_state(job_id) or (None, None)
-        for e in store.events(job_id, after):
+        try:
+            state, error = store.job_state(job_id) or (None, None)
+            fresh = store.events(job_id, after)
+        except StoreError as e:  # the store is down: the stream waits, the job's writes are kept
+            if jobs.stopping:
+                yield _sse_frame("end", {"id": job_id, "state": None, "error": (
+                    f"{jobs.stopping}; the job store cannot be read ({e})")}, after)
+                return
+            await asyncio.sleep(SSE_STORE_RETRY_S)
+            if time.monotonic() - last_beat > SSE_HEARTBEAT_S:
+                last_beat = time.monotonic()
+                yield ": keep-alive (the job store cannot be read; waiting)\n\n"
+            continue
+        for e in fresh:
             after = e["id"]
             yield _sse_frame(e["kind"],
                              view({**{k: e[k] for k in ("kind", "message", "data")},

@@ -10,8 +10,8 @@ configured thresholds, then flags it or starts a recalibration
 
 A run's writes go through a :class:`service.api.store_backlog.StoreBacklog`:
 while the store cannot be reached the run goes on, its writes are kept in
-order and made when the store is back, and each job whose writes were kept
-then says so in a ``store`` event (how long, why). Starting a run needs the
+order and made when the store is back, each job whose writes were kept
+first saying so in a ``store`` event (how long, why). Starting a run needs the
 store (its job row is written first): :meth:`JobManager.start` raises
 :class:`service.api.store_errors.StoreError` while it is down.
 """
@@ -364,15 +364,17 @@ class JobManager:
             self._write(job_id, lambda: self.store.update_job(job_id, **updates))
         self.changes += 1
 
-    def _note_outage(self, outage: Outage) -> None:
-        """Say on each job whose writes were kept that the store was away, and why."""
-        for job_id, n in outage.kept.items():
-            self._emit(job_id, "store",
-                       f"the job store could not be reached for {outage.duration_s:.1f} s "
-                       f"({outage.error}); {n} of this job's writes were kept and made when "
-                       "it came back",
-                       {"outage_s": round(outage.duration_s, 3), "kept": n,
-                        "error": outage.error})
+    def _note_outage(self, job_id: str, outage: Outage) -> None:
+        """Say on a job whose writes were kept that the store was away, and why: written
+        straight to the store, before those writes (StoreError: still away)."""
+        n = outage.kept[job_id]
+        self.store.add_event(
+            job_id, "store",
+            f"the job store could not be reached for {outage.duration_s:.1f} s "
+            f"({outage.error}); {n} of this job's writes were kept and are made now",
+            {"source": "service", "outage_s": round(outage.duration_s, 3), "kept": n,
+             "error": outage.error}, self.clock())
+        self.changes += 1
 
     def _work(self, job_id: str, options: dict, reference: dict | None,
               cancel: threading.Event) -> None:

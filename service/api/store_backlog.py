@@ -5,10 +5,11 @@ A run does not stop because the job store is down: its robot and its local log
 (events, progress, its end) through :meth:`StoreBacklog.write`: when the store
 raises :class:`service.api.store_errors.StoreError`, the write is kept in
 memory, and every later write queues behind it, so they land in the order they
-were made. A thread of its own tries the first kept write every ``retry_s``
-until the store takes it, then the rest. Once the backlog is empty, ``on_back``
-is told which jobs had writes kept, for how long the store was away and why,
-so each job can say so in its own events.
+were made. A thread of its own tries again every ``retry_s``. The first thing
+written when the store is back is, for each job with writes kept, ``on_back``'s
+note (how long the store was away, why, how many of its writes were kept), so
+it comes before the kept writes it speaks of, and before the job's end; then
+the kept writes, in order.
 
 Kept writes live in this process only: a service stopped while the store is
 down loses them (its jobs are closed ``interrupted`` at the next start, as after
@@ -22,7 +23,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from service.api.store_errors import StoreError
@@ -33,12 +34,13 @@ log = logging.getLogger("handeye.store")
 @dataclass
 class Outage:
     """The store was away from ``since`` to ``until`` (unix s); ``error`` said why, and
-    ``kept`` counts the writes kept per job."""
+    ``kept`` counts the writes kept per job (``noted``: the jobs told so already)."""
 
     since: float
     until: float
     error: str
     kept: dict[str, int]
+    noted: set[str] = field(default_factory=set)
 
     @property
     def duration_s(self) -> float:
@@ -57,12 +59,15 @@ class StoreBacklog:
 
     Parameters
     ----------
-    retry_s : how often the thread tries the first kept write [s].
-    on_back : ``on_back(outage)`` once every kept write has landed.
+    retry_s : how often the thread tries again [s].
+    on_back : ``on_back(job_id, outage)`` writes job ``job_id``'s note to the store
+        itself, before its kept writes are made (its StoreError: the store is still
+        down, and the note is tried again with them).
     clock : unix time [s] (the outage's ends).
     """
 
-    def __init__(self, retry_s: float = 2.0, on_back: Callable[[Outage], None] | None = None,
+    def __init__(self, retry_s: float = 2.0,
+                 on_back: Callable[[str, Outage], None] | None = None,
                  clock: Callable[[], float] = time.time) -> None:
         self.retry_s = retry_s
         self.on_back = on_back
@@ -114,7 +119,20 @@ class StoreBacklog:
         self._outage.kept[kept.job_id] = self._outage.kept.get(kept.job_id, 0) + 1
 
     def _drain(self) -> None:
-        """Make the kept writes in order until one fails (kept, first) or none is left."""
+        """The notes of the outage, then the kept writes in order, until one fails (kept,
+        first) or none is left."""
+        outage = self._outage
+        if outage is not None and self.on_back is not None:
+            for job_id in [j for j in outage.kept if j not in outage.noted]:
+                outage.until = self.clock()
+                try:
+                    self.on_back(job_id, outage)
+                except StoreError as e:
+                    outage.error = str(e)
+                    return
+                except Exception:  # noqa: BLE001 - the writes matter more than a note on them
+                    log.exception("store: cannot note the outage on job %s", job_id)
+                outage.noted.add(job_id)
         while self._kept:
             first = self._kept[0]
             try:
@@ -135,14 +153,10 @@ class StoreBacklog:
                     log.exception("store: a follow-up of a late write failed")
         outage, self._outage = self._outage, None
         if outage is not None:
-            outage.until = self.clock()
+            if self.on_back is None:
+                outage.until = self.clock()
             log.warning("store: back after %.1f s; %d kept write(s) made", outage.duration_s,
                         sum(outage.kept.values()))
-            if self.on_back is not None:
-                try:
-                    self.on_back(outage)
-                except Exception:  # noqa: BLE001 - the writes landed; a note about it may not
-                    log.exception("store: cannot note the outage on its jobs")
 
     def flush(self) -> bool:
         """Try the kept writes now; whether none is left."""

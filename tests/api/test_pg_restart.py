@@ -188,11 +188,46 @@ def test_a_run_goes_on_while_the_store_is_down_and_its_writes_land_in_order_once
     assert job["state"] == "succeeded" and cell.client.get("/transform").json()["job_id"] == job_id
     events = cell.app.state.store.events(job_id)
     n = cell.config.plan.n_poses
-    assert [e["message"] for e in events[:-1]] == [
-        "bootstrap: a few small rotations", "pose 1 of " + str(n), f"pose {n} of {n}",
+    note = events.pop(2)  # first written once the store is back: before what it speaks of
+    assert [e["message"] for e in events] == [
+        "bootstrap: a few small rotations", f"pose 1 of {n}", f"pose {n} of {n}",
         "accepted", "job succeeded"]
-    assert events[-1]["kind"] == "store" and events[-1]["data"]["kept"] >= 4
-    assert "could not be reached" in events[-1]["message"]
+    assert note["kind"] == "store" and note["data"]["kept"] >= 4
+    assert "could not be reached" in note["message"]
     assert cell.client.get("/health").json()["store"] == {
         "reachable": True, "error": None, "writes_kept": 0}
+    cell.app.state.store.close()
+
+
+def test_a_job_s_event_stream_waits_through_the_outage_and_then_sends_every_event_once(
+        pg_server_of_own, url, tmp_path):
+    import threading
+
+    from .server_fixtures import Cell, FakeRunner
+
+    cell = Cell(tmp_path, runner=FakeRunner(block=True), cell_id="cell-a", store=url)
+    cell.jobs.backlog.retry_s = 0.05
+    job_id = cell.start()
+    assert cell.runner.started.wait(10)
+    seen: list[str] = []
+    opened = threading.Event()
+
+    def follow() -> None:
+        with cell.client.stream("GET", f"/calibrations/{job_id}/events") as r:
+            opened.set()
+            seen.extend(line.removeprefix("event: ") for line in r.iter_lines()
+                        if line.startswith("event: "))
+
+    reader = threading.Thread(target=follow, daemon=True)
+    reader.start()
+    assert opened.wait(10)
+    pg_server_of_own.stop()
+    try:
+        cell.runner.release.set()
+        _until(lambda: cell.jobs.active_job_id is None, "ended")
+    finally:
+        pg_server_of_own.start()
+    reader.join(30)
+    assert not reader.is_alive()
+    assert seen == ["step", "pose", "store", "pose", "result", "log", "end"]
     cell.app.state.store.close()

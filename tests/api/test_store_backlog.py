@@ -1,5 +1,6 @@
 """The writes a run makes while its store is down: kept in order, made once it is back, each
-job told how many were kept (a stand-in store that fails on demand: below the real parts)."""
+job told first how many were kept (a stand-in store that fails on demand: below the real
+parts)."""
 
 from __future__ import annotations
 
@@ -26,7 +27,12 @@ class FlakyStore:
 @pytest.fixture
 def parts():
     store, outages = FlakyStore(), []
-    backlog = StoreBacklog(retry_s=3600, on_back=outages.append, clock=lambda: 100.0)
+
+    def note(job_id, outage):  # what the job manager does: a note written to the store
+        store.write(f"note {job_id}: {outage.kept[job_id]} kept")
+        outages.append(outage)
+
+    backlog = StoreBacklog(retry_s=3600, on_back=note, clock=lambda: 100.0)
     yield store, backlog, outages
     backlog.stop()
 
@@ -38,7 +44,7 @@ def test_writes_kept_while_the_store_is_down_are_made_in_order_once_it_is_back(p
     assert not backlog.write("j1", lambda: store.write("b"))
     store.down = False
     assert backlog.write("j1", lambda: store.write("c"))  # made now, after the kept b
-    assert backlog.pending == 0 and store.rows == ["a", "b", "c"]
+    assert backlog.pending == 0 and store.rows == ["a", "note j1: 1 kept", "b", "c"]
 
 
 def test_a_write_made_late_hands_its_result_to_what_follows_it(parts):
@@ -52,7 +58,7 @@ def test_a_write_made_late_hands_its_result_to_what_follows_it(parts):
     assert backlog.flush() and got == ["end"]
 
 
-def test_once_every_kept_write_landed_each_job_is_told_how_many_were_kept(parts):
+def test_each_job_is_told_how_many_of_its_writes_were_kept_before_they_are_made(parts):
     store, backlog, outages = parts
     store.down = True
     for job, row in (("j1", "a"), ("j1", "b"), ("j2", "c")):
@@ -60,8 +66,8 @@ def test_once_every_kept_write_landed_each_job_is_told_how_many_were_kept(parts)
     assert not backlog.flush() and outages == []
     store.down = False
     assert backlog.flush()
-    [outage] = outages
-    assert outage.kept == {"j1": 2, "j2": 1} and "connection refused" in outage.error
+    assert store.rows == ["note j1: 2 kept", "note j2: 1 kept", "a", "b", "c"]
+    assert "connection refused" in outages[0].error
 
 
 def test_a_kept_write_the_store_refuses_for_good_is_dropped_and_the_rest_land(parts):
@@ -75,4 +81,4 @@ def test_a_kept_write_the_store_refuses_for_good_is_dropped_and_the_rest_land(pa
     backlog.write("j1", refused)
     backlog.write("j1", lambda: store.write("c"))
     store.down = False
-    assert backlog.flush() and store.rows == ["a", "c"]
+    assert backlog.flush() and store.rows == ["note j1: 3 kept", "a", "c"]
