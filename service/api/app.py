@@ -70,7 +70,7 @@ from pydantic import (
 from service.api.anonymous import anonymous_view
 from service.api.archiver import Archiver, archive_record
 from service.api.auth import first_start_notice, resolve_token
-from service.api.errors import validation_error_handler
+from service.api.errors import store_error_handler, validation_error_handler
 from service.api.files import NOT_A_RUN_LOG, NotARunLogError, check_upload_name, resolve_run_log
 from service.api.fleet import CELL_INFO_KEY, fleet_document, fleet_status, zone_name
 from service.api.guard import GuardPolicy, HostGuard, RequestGuard
@@ -97,6 +97,7 @@ from service.api.schemas import (
     TransformOut,
 )
 from service.api.store import FINAL_STATES, Store, jsonable
+from service.api.store_errors import StoreError
 from service.api.stores import check_archive, open_store
 from service.config import CellConfig, ConfigError, check_output, config_text, load_config
 from service.log.archive import Archive, ArchiveError
@@ -119,6 +120,7 @@ MAX_EVENT_ID = 2**63 - 1  # SQLite's largest row id
 SSE_HEARTBEAT_S = 15.0
 CANCEL_WAIT_S = 10.0
 SSE_STOP_WAIT_S = 3.0
+SSE_STORE_RETRY_S = 0.5  # how often an event stream looks again while the store is down
 
 
 def _version() -> str:
@@ -314,8 +316,23 @@ class QueuedRunOut(BaseModel):
     queued_at: str | None = Field(description="when it joined the queue (ISO 8601 UTC)")
 
 
+class StoreHealthOut(BaseModel):
+    reachable: bool = Field(description="the job store (api.store) answered this request")
+    error: str | None = Field(None, description="why it did not (one line)")
+    writes_kept: int = Field(description="the running job's writes kept in memory while the "
+                             "store cannot be reached; made, in order, once it is back")
+
+
+class ArchiveHealthOut(BaseModel):
+    url: str = Field(description="where run logs go: archive.url (s3://bucket/prefix)")
+    backlog_runs: int | None = Field(description="runs whose log waits for its upload "
+                                     "(null: the job store cannot be read)")
+
+
 class HealthOut(BaseModel):
-    status: Literal["ok"]
+    status: Literal["ok", "store_down"] = Field(
+        description="ok, or store_down: the job store cannot be reached (runs already going "
+        "on; their writes wait, see store); other reads answer 503 meanwhile")
     robot_busy: bool = Field(description="a job is queued or drives the robot")
     running_job_id: str | None = Field(
         description="the job that holds the robot (queued, running or awaiting approval)")
@@ -325,12 +342,17 @@ class HealthOut(BaseModel):
     queued_runs: list[QueuedRunOut] = Field(
         default_factory=list, description="scheduled runs waiting for the robot, first in "
         "line first: each starts as soon as no job drives the robot")
-    drift_flagged: bool
-    has_active_transform: bool = Field(
+    drift_flagged: bool | None = Field(description="a verify's drift is flagged (null: the "
+                                       "store cannot be read)")
+    has_active_transform: bool | None = Field(
         description="an accepted calibration is active: GET /transform answers it (false: "
-                    "it answers 404, before the first one is activated)")
+                    "it answers 404, before the first one is activated; null: the store "
+                    "cannot be read)")
     auth_required: bool = Field(description="state changes need the bearer token (always)")
     version: str
+    store: StoreHealthOut
+    archive: ArchiveHealthOut | None = Field(description="the run-log archive (null: none "
+                                             "configured, logs stay in output.dir)")
 
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -649,6 +671,7 @@ def create_app(
     app.state.api_token = api_token
     _install_guards(app, config, bind_host)
     app.add_exception_handler(RequestValidationError, validation_error_handler)
+    app.add_exception_handler(StoreError, store_error_handler)
     bearer = BEARER
 
     def has_token(credentials: HTTPAuthorizationCredentials | None) -> bool:
@@ -1298,13 +1321,27 @@ def create_app(
         authorization = request.headers.get("authorization")
         if authorization is not None and not is_token_header(authorization):
             raise HTTPException(401, "wrong bearer token", headers={"WWW-Authenticate": "Bearer"})
+        backlog = None
+        try:
+            queued, flagged, error = (scheduler.queued_runs(),
+                                      bool(store.get_meta("drift_flag")), None)
+            has_active = active_transform_job(store.active()) is not None
+            if archive is not None:
+                backlog = store.archive_backlog()
+        except StoreError as e:  # alive all the same: a running job's writes wait
+            queued, flagged, error = [], None, str(e)
+            has_active = None
         return {
-            "status": "ok", "robot_busy": jobs.active_job_id is not None,
+            "status": "ok" if error is None else "store_down",
+            "robot_busy": jobs.active_job_id is not None,
             "running_job_id": jobs.active_job_id, "active_job_id": jobs.active_job_id,
-            "queued_runs": scheduler.queued_runs(),
-            "drift_flagged": bool(store.get_meta("drift_flag")),
-            "has_active_transform": active_transform_job(store.active()) is not None,
+            "queued_runs": queued, "drift_flagged": flagged,
+            "has_active_transform": has_active,
             "auth_required": True, "version": version,
+            "store": {"reachable": error is None, "error": error,
+                      "writes_kept": jobs.backlog.pending},
+            "archive": None if archive is None else {
+                "url": archive.location.url(archive.location.prefix), "backlog_runs": backlog},
         }
 
     @app.get("/metrics", response_class=PlainTextResponse, tags=["service"],
@@ -1479,13 +1516,27 @@ def _sse_frame(kind: str, data: dict, event_id: int | None = None) -> str:
 async def _sse(store: Store, jobs: JobManager, job_id: str, after: int,
                view: Callable[[dict], dict] = lambda d: d) -> AsyncIterator[str]:
     """The stream of one job; when the service stops, ``end`` once the job has ended (or
-    after ``SSE_STOP_WAIT_S``, within uvicorn's graceful drain)."""
+    after ``SSE_STOP_WAIT_S``, within uvicorn's graceful drain). While the job store cannot
+    be read the stream stays open and waits: the job's writes are kept meanwhile
+    (:mod:`service.api.store_backlog`) and sent, in order, once the store is back."""
     last_beat = time.monotonic()
     stop_deadline: float | None = None
     while True:
         seen = jobs.changes
-        state, error = store.job_state(job_id) or (None, None)
-        for e in store.events(job_id, after):
+        try:
+            state, error = store.job_state(job_id) or (None, None)
+            fresh = store.events(job_id, after)
+        except StoreError as e:  # the store is down: the stream waits, the job's writes are kept
+            if jobs.stopping:
+                yield _sse_frame("end", {"id": job_id, "state": None, "error": (
+                    f"{jobs.stopping}; the job store cannot be read ({e})")}, after)
+                return
+            await asyncio.sleep(SSE_STORE_RETRY_S)
+            if time.monotonic() - last_beat > SSE_HEARTBEAT_S:
+                last_beat = time.monotonic()
+                yield ": keep-alive (the job store cannot be read; waiting)\n\n"
+            continue
+        for e in fresh:
             after = e["id"]
             yield _sse_frame(e["kind"],
                              view({**{k: e[k] for k in ("kind", "message", "data")},
