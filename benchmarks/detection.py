@@ -20,6 +20,11 @@ real ``rwhe-kuka2-eye-in-hand`` frames, and the reprojection RMS of
 ``cv2.calibrateCamera`` fitted to each method's real corners (lower means more
 self-consistent corners). OpenCV's outputs are matched to the true / handeye
 corners by nearest neighbour, so their orientation does not matter here.
+
+Last, ``handeye`` on frames without a board (a shaded plain scene with sensor
+noise, as the simulated cell serves when the target is out of view): the time
+to say the board is not there, per noise level, for the simulated cell's 9x6
+board and the 25x18 one.
 """
 
 from __future__ import annotations
@@ -53,6 +58,8 @@ from solver.transforms import make_transform, rotvec_to_matrix  # noqa: E402
 REAL = ROOT.parent / "shared" / "datasets" / "rwhe-kuka2-eye-in-hand"
 SPEC = TargetSpec("checkerboard", squares_x=25, squares_y=18, square_size_m=0.015)
 PATTERN = (24, 17)
+NO_BOARD_SPEC = TargetSpec("checkerboard", squares_x=9, squares_y=6, square_size_m=0.03)
+"""The simulated cell's board (configs/sim.yaml), for the frames without a board."""
 CAMERA = Intrinsics(
     np.array([[1056.0, 0, 961], [0, 1056.5, 587], [0, 0, 1]]),
     np.array([-0.13, 0.105, 0.0001, 0.0007, -0.06]), 1920, 1200,
@@ -126,6 +133,15 @@ def rendered_frames(n: int, rng: np.random.Generator) -> list[tuple[np.ndarray, 
     return frames
 
 
+def frames_without_board(n: int, noise_std: float, rng: np.random.Generator,
+                         size: tuple[int, int] = (1280, 1024)) -> list[np.ndarray]:
+    """``n`` frames of a shaded plain scene with Gaussian sensor noise, no board."""
+    w, h = size
+    ramp = np.linspace(60.0, 160.0, w)[None, :] + np.linspace(0.0, 30.0, h)[:, None]
+    return [np.clip(ramp + rng.normal(0.0, noise_std, (h, w)), 0, 255).astype(np.uint8)
+            for _ in range(n)]
+
+
 def timed(fn: Callable, img: np.ndarray, repeat: int) -> tuple[np.ndarray | None, float, float]:
     """Output, best wall time and best CPU time [s] of ``repeat`` calls."""
     wall = cpu = np.inf
@@ -163,6 +179,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=12, help="rendered frames")
     ap.add_argument("--repeat", type=int, default=3, help="timing repeats (best kept)")
     ap.add_argument("--slow-repeat", type=int, default=1, help="repeats for SB methods")
+    ap.add_argument("--no-board", type=int, default=6, help="frames without a board per noise")
     ap.add_argument("--quick", action="store_true", help=f"only {', '.join(QUICK)}")
     args = ap.parse_args()
     cv2.setNumThreads(1)
@@ -235,6 +252,21 @@ def main() -> None:
             f"{np.sqrt(np.mean(np.square(diffs))) if diffs else float('nan'):9.3f} "
             f"{calib:7.3f} {sum(o is not None for o in outs):5d}"
         )
+    print(f"\nhandeye on {args.no_board} frames 1280x1024 without a board (wall ms):")
+    boards = {"9x6 squares": NO_BOARD_SPEC, "25x18 squares": SPEC}
+    print(f"{'noise std':>9}" + "".join(f" {name + ' median/max':>25}" for name in boards)
+          + f" {'found':>5}")
+    for noise in (2.0, 3.0, 6.0, 12.0):
+        cells, found = [], 0
+        frames = frames_without_board(args.no_board, noise, rng)
+        for spec in boards.values():
+            times = []
+            for img in frames:
+                out, dt, _ = timed(lambda i, s=spec: detect_target(i, s), img, 1)
+                times.append(dt)
+                found += out is not None
+            cells.append(f"{1000 * np.median(times):.0f}/{1000 * max(times):.0f}")
+        print(f"{noise:9.0f}" + "".join(f" {c:>25}" for c in cells) + f" {found:5d}")
     print("\nrender_target (blur, noise, vignetting, supersample 3):")
     for (w, h), (wall, cpu) in render_ms.items():
         print(f"  {w}x{h}: {wall:.0f} ms wall, {cpu:.0f} ms CPU (best of 5)")

@@ -5,11 +5,12 @@ features together with their ids and target-frame points (see
 :mod:`solver.targets` for the frames); ``None`` when the target is not found.
 
 Checkerboards are found on a downscaled copy (``cv2.findChessboardCorners``
-with ``FAST_CHECK``, falling back to full resolution and then to
-``findChessboardCornersSB``), oriented from the handedness of the grid and the
-square colours (so ids are stable across views and z points away from the
-camera), and refined at full resolution by the point-symmetry fit of
-:func:`refine_corners` in a window sized from the local square size.
+with ``FAST_CHECK``, falling back to ``findChessboardCornersSB`` at full
+resolution for small squares and on a smaller copy), oriented from the
+handedness of the grid and the square colours (so ids are stable across views
+and z points away from the camera), and refined at full resolution by the
+point-symmetry fit of :func:`refine_corners` in a window sized from the local
+square size.
 ChArUco boards use OpenCV's ``CharucoDetector`` (partial views allowed).
 AprilTags use OpenCV's ArUco detector, then :func:`refine_marker_quad` fits
 the four outer edges (quadratic, to follow lens distortion) and intersects
@@ -146,30 +147,34 @@ def find_chessboard_grid(gray: np.ndarray, nx: int, ny: int) -> np.ndarray | Non
     Cascade, cheapest first: ``findChessboardCorners`` with ``FAST_CHECK`` on
     the image downscaled to about 1000 px; if the fast check rejects it but
     ``checkChessboard`` sees a board at full resolution (small squares), the
-    downscaled search without the fast check, then at full resolution; last,
-    ``findChessboardCornersSB`` on a ~700 px copy (blurred or low-contrast
-    boards). An image without a board costs the first check, the full-size
-    check and the SB search.
+    downscaled search without the fast check, then ``findChessboardCornersSB``
+    at full resolution; last, ``findChessboardCornersSB`` on a ~700 px copy
+    (blurred or low-contrast boards). An image without a board costs the first
+    check, the full-size check and the SB search; when sensor noise passes the
+    full-size check (it often does on a plain scene), also the downscaled search
+    and one full-size SB search, well under a second. (``findChessboardCorners``
+    at full resolution is not used: on a 1280x1024 frame of such noise it searched
+    for about 20 s.)
     """
     basic = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
     size = (nx, ny)
     factor = -(-max(gray.shape) // _WORK_SIDE_PX)
     small = _downscale(gray, factor)
-    attempts = [(small, factor, basic | cv2.CALIB_CB_FAST_CHECK)]
-    for img, k, flags in attempts:
-        ok, corners = cv2.findChessboardCorners(img, size, flags=flags)
+    ok, corners = cv2.findChessboardCorners(small, size, flags=basic | cv2.CALIB_CB_FAST_CHECK)
+    if ok and corners is not None and len(corners) == nx * ny:
+        return _as_grid(corners.reshape(-1, 2), nx, ny, factor)
+    sb_factors = [-(-max(gray.shape) // _SB_WORK_SIDE_PX)]
+    if cv2.checkChessboard(gray, size):  # squares too small for the downscaled fast check
+        ok, corners = cv2.findChessboardCorners(small, size, flags=basic)
+        if ok and corners is not None and len(corners) == nx * ny:
+            return _as_grid(corners.reshape(-1, 2), nx, ny, factor)
+        sb_factors.insert(0, 1)
+    for k in dict.fromkeys(sb_factors):
+        ok, corners = cv2.findChessboardCornersSB(
+            _downscale(gray, k), size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE
+        )
         if ok and corners is not None and len(corners) == nx * ny:
             return _as_grid(corners.reshape(-1, 2), nx, ny, k)
-        if len(attempts) == 1 and cv2.checkChessboard(gray, size):
-            if factor > 1:
-                attempts.append((small, factor, basic))
-            attempts.append((gray, 1, basic))
-    k = -(-max(gray.shape) // _SB_WORK_SIDE_PX)
-    ok, corners = cv2.findChessboardCornersSB(
-        _downscale(gray, k), size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE
-    )
-    if ok and corners is not None and len(corners) == nx * ny:
-        return _as_grid(corners.reshape(-1, 2), nx, ny, k)
     return None
 
 

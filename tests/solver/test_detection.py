@@ -111,6 +111,20 @@ def test_a_blank_image_gives_none_and_says_the_board_was_not_found():
     assert "board not found" in reason
 
 
+def test_sensor_noise_that_passes_the_full_size_board_check_is_no_board():
+    """A plain shaded scene with sensor noise (the simulated cell's frame with the target
+    out of view): the noise passes ``checkChessboard`` at full size, so the small-squares
+    branch of the search runs on it, and finds no board."""
+    spec = TargetSpec("checkerboard", squares_x=9, squares_y=6, square_size_m=0.03)
+    ramp = np.linspace(60.0, 160.0, 1280)[None, :] + np.linspace(0.0, 30.0, 1024)[:, None]
+    noise = np.random.default_rng(1).normal(0.0, 3.0, (1024, 1280))
+    img = np.clip(ramp + noise, 0, 255).astype(np.uint8)
+    assert cv2.checkChessboard(img, (8, 5))
+    det, reason = detect_target_with_reason(img, spec)
+    assert det is None
+    assert "board not found" in reason
+
+
 def test_a_checkerboard_half_out_of_view_gives_none_with_a_reason():
     T = facing_pose(BOARD, 0.6, 0.1, shift_m=(0.27, 0.0))
     img = render_target(BOARD, CAMERA, T)
