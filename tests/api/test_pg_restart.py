@@ -164,14 +164,21 @@ def _until(predicate, what: str, timeout_s: float = 20.0) -> None:
         time.sleep(0.02)
 
 
-def test_a_run_goes_on_while_the_store_is_down_and_its_writes_land_in_order_once_back(
-        pg_server_of_own, url, tmp_path):
+def _running_cell(tmp_path, url: str):
+    """A cell on the store at ``url`` whose (fake) run has started and waits to be
+    released; the cell and the job's id."""
     from .server_fixtures import Cell, FakeRunner
 
     cell = Cell(tmp_path, runner=FakeRunner(block=True), cell_id="cell-a", store=url)
     cell.jobs.backlog.retry_s = 0.05
     job_id = cell.start()
     assert cell.runner.started.wait(10)
+    return cell, job_id
+
+
+def test_a_run_goes_on_while_the_store_is_down_and_its_writes_land_in_order_once_back(
+        pg_server_of_own, url, tmp_path):
+    cell, job_id = _running_cell(tmp_path, url)
     pg_server_of_own.stop()
     try:
         cell.runner.release.set()  # the run ends while the store is down
@@ -203,12 +210,7 @@ def test_a_job_s_event_stream_waits_through_the_outage_and_then_sends_every_even
         pg_server_of_own, url, tmp_path):
     import threading
 
-    from .server_fixtures import Cell, FakeRunner
-
-    cell = Cell(tmp_path, runner=FakeRunner(block=True), cell_id="cell-a", store=url)
-    cell.jobs.backlog.retry_s = 0.05
-    job_id = cell.start()
-    assert cell.runner.started.wait(10)
+    cell, job_id = _running_cell(tmp_path, url)
     seen: list[str] = []
     opened = threading.Event()
 
