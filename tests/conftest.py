@@ -3,8 +3,9 @@ is split between parallel workers.
 
 Under pytest-xdist (``python3 dev.py test`` runs ``-n 2 --dist loadgroup``) each test
 file goes to one worker as a whole, so a file's module-scoped fixtures (a simulated
-controller, a live server) are built once. Tests that read the one shared confirmed run
-(:func:`confirmed_sim_run`) go to one worker together, so that run is made once.
+controller, a live server) are built once. The one shared confirmed run
+(:func:`confirmed_sim_run`) is made once per session by whichever worker needs it
+first (the other waits for it), so the files that read it run on both workers.
 Tests marked ``serial`` are left out of the parallel pass; ``dev.py test`` runs them
 after it, alone, because what they check depends on the machine not being loaded.
 """
@@ -17,14 +18,8 @@ from tests.pg_fixtures import pg_server, pg_url  # noqa: F401
 from tests.s3_fixtures import s3_env, s3_server, s3_server_factory  # noqa: F401
 from tests.service.report_fixtures import confirmed_sim_run  # noqa: F401
 
-#: Session fixtures too costly to build once per worker: their users share a group.
-_SHARED_GROUPS = ("confirmed_sim_run",)
-
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
-        if item.get_closest_marker("xdist_group"):
-            continue
-        fixtures = getattr(item, "fixturenames", ())
-        shared = next((name for name in _SHARED_GROUPS if name in fixtures), None)
-        item.add_marker(pytest.mark.xdist_group(shared or item.nodeid.split("::")[0]))
+        if not item.get_closest_marker("xdist_group"):
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
