@@ -6,10 +6,12 @@ joint offsets 0.4 mrad, stiffness 1.5e5 N m/rad at shoulder and elbow and a
 third of it at the wrist, 0.6 kg payload; or the same without compliance; or
 the controller's kinematics exactly), 25 stations over the joint space where
 the target is seen (corners with 0.2 px noise, 0.01 mm repeatability), and
-40 test objects on the table in the camera's view, touched with a 12 cm tool
-pointing down. The camera sees each object exactly (eye-in-hand: from a
-station of the calibration); the answer turns it into a target, the
-controller's IK gives the joints, and the physical arm's tip lands off it.
+40 test objects drawn uniformly in a working box on the table (the solve's
+``task``: a 40 cm square where the camera looks, :data:`TASK_SIDE_M`) and in the
+camera's view, touched with a 12 cm tool pointing down. The camera sees each
+object exactly (eye-in-hand: from a station of the calibration); the answer
+turns it into a target, the controller's IK gives the joints, and the physical
+arm's tip lands off it.
 
 Answers: today's solve (``kinematics: off``); the kinematic solve's transform
 (``auto``, 24.4a); the kinematic solve with the correction
@@ -28,7 +30,7 @@ import time
 import numpy as np
 
 from planner.kinematic_correction import arm_geometry, correct_poses
-from planner.kinematics import ik_all
+from planner.kinematics import ik_keeping_branch
 from planner.models import get_model
 from solver.calibrate import SolveOptions, calibrate
 from solver.kinematic_model import fk as kfk
@@ -59,31 +61,52 @@ them, and a TCP measured on the physical flange removes them. The benchmark's
 arms have them on links 1-5 (``--flange-errors`` adds them)."""
 
 
-def _objects(setup, intr, X, Y, rng, n=40):
+SPREAD_RAD = 0.3  # set by --spread-rad
+"""How far the stations are drawn from the seed pose, per joint [rad]
+(:func:`solver.synthetic.random_joint_stations`; wider poses separate the arm's
+parameters from the two transforms better)."""
+TASK_SIDE_M = 0.4  # set by --box-m
+TASK_RADIUS_M = 0.45
+"""The working box: a square on the table (side ``--box-m``, default this), centred
+where the camera looks (eye-to-hand: its optical axis meets the table; eye-in-hand:
+the target's place) at :data:`TASK_RADIUS_M` from the base axis. A single
+transform absorbs more of the arm's error over a smaller box, so the floor falls
+with the side."""
+
+
+def _task_box(setup, X, Y):
+    """(box_min_m, box_max_m) of the working box in the base frame (:data:`TASK_SIDE_M`)."""
+    if setup == "eye_to_hand":
+        axis, origin = X[:3, 2], X[:3, 3]
+        look = origin - axis * origin[2] / axis[2]
+    else:
+        look = Y[:3, 3]
+    centre = TASK_RADIUS_M * look[:2] / np.linalg.norm(look[:2])
+    half = TASK_SIDE_M / 2.0
+    return np.r_[centre - half, 0.0], np.r_[centre + half, 0.0]
+
+
+def _objects(setup, intr, X, box, rng, n=40):
+    """``n`` test objects drawn uniformly in the working box (eye-to-hand: those the
+    camera sees)."""
     out = []
     while len(out) < n:
+        o = rng.uniform(box[0], box[1])
         if setup == "eye_to_hand":
-            r, a = rng.uniform(0.3, 0.6), rng.uniform(-np.pi, np.pi)
-            o = np.array([r * np.cos(a), r * np.sin(a), 0.0])
             pc = invert_transform(X)[:3] @ np.r_[o, 1.0]
             if pc[2] <= 0.1:
                 continue
             uv = project_points(o[None], invert_transform(X), intr)[0]
             if not (0 <= uv[0] < intr.width and 0 <= uv[1] < intr.height):
                 continue
-        else:
-            o = Y[:3, 3] + np.r_[rng.uniform(-0.15, 0.15, 2), 0.0]
-            o[2] = 0.0
-        if 0.3 <= np.linalg.norm(o[:2]) <= 0.65:
-            out.append(o)
+        out.append(o)
     return np.array(out)
 
 
 def _ik(model, W, ref):
-    sols = ik_all(model, W)
-    if len(sols) == 0:
-        return None
-    return sols.q[int(np.argmin(np.linalg.norm(sols.q - ref, axis=1)))]
+    """The controller's IK solution on ``ref``'s branch nearest ``ref`` (the branch a
+    touch from ``ref`` keeps); None when out of reach."""
+    return ik_keeping_branch(model, W, ref)
 
 
 def _flange_for_tip(tip):
@@ -106,12 +129,14 @@ def run_scene(setup, arm_kind, seed, n_stations=25):
                                    flange_errors=FLANGE_ERRORS)
     intr, tg = default_intrinsics(), default_target()
     X, Y = default_unknowns(setup, rng)
-    q = random_joint_stations(setup, intr, tg, X, Y, phys, n_stations, rng)
+    q = random_joint_stations(setup, intr, tg, X, Y, phys, n_stations, rng,
+                              spread_rad=SPREAD_RAD)
     scene = make_joint_scene(setup, intr, tg, X, Y, phys, q, pixel_noise_px=0.2,
                              repeatability_m=1e-5, rng=rng)
-    objs = _objects(setup, intr, X, Y, rng)
+    box = _task_box(setup, X, Y)
+    objs = _objects(setup, intr, X, box, rng)
     scene.problem.arm = arm
-    scene.problem.task = TaskVolume(objs.min(axis=0), objs.max(axis=0), [[np.pi, 0.0, 0.0]],
+    scene.problem.task = TaskVolume(box[0], box[1], [[np.pi, 0.0, 0.0]],
                                     TCP_M, q_ref=SEED_JOINTS_RAD["eye_in_hand"])
     t0 = time.time()
     today = calibrate(scene.problem, SolveOptions(kinematics="off", robot_accuracy_mm=0.3))
@@ -226,13 +251,18 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--setups", nargs="+", default=["eye_to_hand", "eye_in_hand"])
     ap.add_argument("--arms", nargs="+", default=list(ARMS), choices=ARMS)
+    ap.add_argument("--box-m", type=float, default=0.4,
+                    help="side of the working box the objects are drawn in [m]")
+    ap.add_argument("--spread-rad", type=float, default=0.3,
+                    help="spread of the stations about the seed pose per joint [rad]")
     ap.add_argument("--flange-errors", action="store_true",
                     help="DH errors on the flange link too (unobservable TCP errors)")
     ap.add_argument("--field", action="store_true",
                     help="also score today's solve with the robot-error field "
                          "(SolveOptions.robot_error='field', column 'field')")
     args = ap.parse_args()
-    global FLANGE_ERRORS, COLS
+    global FLANGE_ERRORS, COLS, TASK_SIDE_M, SPREAD_RAD
+    TASK_SIDE_M, SPREAD_RAD = float(args.box_m), float(args.spread_rad)
     if args.field:
         COLS = (*COLS, "field")
     FLANGE_ERRORS = bool(args.flange_errors)

@@ -3,10 +3,10 @@
 A result solved with the kinematic error model (:mod:`solver.kinematic_solve`)
 knows the physical arm: ``fk(q; theta)``. To put the physical flange at a
 wanted pose ``W`` (base frame), the joints ``q*`` with ``fk(q*; theta) = W``
-are solved (seeded by the controller's closed-form IK, the branch nearest
-``q_ref``), and the pose to command, with TCP zero, is the controller's own
-``fk(q*)``: the controller then moves to ``q*`` and the physical flange
-reaches ``W``.
+are solved (seeded by the controller's closed-form IK on ``q_ref``'s branch,
+nearest ``q_ref``: the branch a move from ``q_ref`` keeps), and the pose to
+command, with TCP zero, is the controller's own ``fk(q*)``: the controller then
+moves to ``q*`` and the physical flange reaches ``W``.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.kinematics import ik_all
+from planner.kinematics import ik_keeping_branch
 from planner.models import URModel, calibrated_model, get_model
 from solver.kinematic_model import ArmGeometry, fk, ik_numeric, ur_arm_geometry
 from solver.transforms import Array
@@ -62,10 +62,9 @@ def correct_poses(arm: ArmGeometry, theta: Array, wanted: Array,
     ref = np.zeros(6) if q_ref is None else np.asarray(q_ref, dtype=float)
     commands, joints = [], []
     for k, W in enumerate(np.asarray(wanted, dtype=float).reshape(-1, 4, 4)):
-        sols = ik_all(model, W)
-        if len(sols) == 0:
+        seed = ik_keeping_branch(model, W, ref)
+        if seed is None:
             raise OutOfReachError(f"pose {k}: out of the arm's reach", k)
-        seed = sols.q[int(np.argmin(np.linalg.norm(sols.q - ref, axis=1)))]
         q, ok = ik_numeric(arm, W, seed, theta, tol_m=1e-9, tol_rad=1e-9)
         if not ok:
             raise OutOfReachError(f"pose {k}: the corrected arm does not reach it", k)

@@ -272,14 +272,15 @@ class TouchJacobians:
 
 
 def task_joints(model, task: TaskVolume, q_ref: Array, per_axis: int = 3) -> Array:
-    """Joints ``(W, 6)`` of the task poses the controller's IK reaches, nearest ``q_ref``
-    (``task.q_ref`` when given); unreachable ones are left out."""
-    from planner.kinematics import ik_nearest
+    """Joints ``(W, 6)`` of the task poses the controller's IK reaches on ``q_ref``'s branch
+    (``task.q_ref`` when given; :func:`planner.kinematics.ik_keeping_branch`); unreachable
+    ones are left out."""
+    from planner.kinematics import ik_keeping_branch
 
     ref = np.asarray(task.q_ref if task.q_ref is not None else q_ref, dtype=float)
     out = []
     for W in task.poses(per_axis):
-        q = ik_nearest(model, W, ref)
+        q = ik_keeping_branch(model, W, ref)
         if q is not None:
             out.append(q)
     return np.array(out).reshape(-1, 6)

@@ -445,6 +445,20 @@ def _check_ur_geometry(model: URModel) -> None:
         raise ValueError(f"model {model.name!r} does not have the UR joint geometry")
 
 
+def ik_keeping_branch(model: URModel, T_base_flange: ArrayLike, q_ref: ArrayLike
+                      ) -> Array | None:
+    """The solution on ``q_ref``'s branch nearest ``q_ref`` (:func:`ik_nearest`), else
+    the nearest on any branch.
+
+    An application that works near ``q_ref`` (a touch, a pick) moves without
+    flipping shoulder, elbow or wrist; the nearest solution by joint distance
+    alone can be a flipped one when a wrist joint must turn far (a tool kept
+    pointing the same way in the base frame while joint 1 turns).
+    """
+    q = ik_nearest(model, T_base_flange, q_ref, branch=branch_of(model, q_ref))
+    return q if q is not None else ik_nearest(model, T_base_flange, q_ref)
+
+
 def branch_of(model: URModel, q: ArrayLike) -> int:
     """Branch id ``shoulder * 4 + elbow * 2 + wrist`` of configuration ``q``.
 

@@ -139,6 +139,9 @@ class KinematicResult:
     correlations : correlation matrix of ``theta_free``.
     sigma_px, sigma_robot_rot_rad, sigma_robot_trans_m : estimated noise scales.
     statistic, dof, p_value : likelihood-ratio test against ``theta = 0``.
+    cost : the fit's whitened sum of squares (corners, per-sample twists and
+        parameter priors) under the returned noise scales: twice the negative
+        log-likelihood up to a constant, for comparing fits at common scales.
     used : whether the model is used (``on``, or ``auto`` and the test says so).
     reason : why it is or is not used.
     """
@@ -158,6 +161,7 @@ class KinematicResult:
     statistic: float = 0.0
     dof: int = 0
     p_value: float = 1.0
+    cost: float = 0.0
     used: bool = False
     reason: str = ""
 
@@ -418,7 +422,8 @@ def independent_parameters(J_transforms: Array, J_parameters: Array, columns: li
     return free, held
 
 
-def fit_kinematics(prob: KinematicProblem, mode: str = "auto") -> KinematicResult:
+def fit_kinematics(prob: KinematicProblem, mode: str = "auto",
+                   noise: dict[str, float] | None = None) -> KinematicResult:
     """Estimate the kinematic parameters with ``X`` and ``Y`` (see the module docstring).
 
     Parameters
@@ -426,6 +431,9 @@ def fit_kinematics(prob: KinematicProblem, mode: str = "auto") -> KinematicResul
     prob : the problem (joints, reported poses, corners, start transforms, priors, mask).
     mode : ``"on"`` uses the estimate whatever the test says; ``"auto"`` only
         when the likelihood-ratio test rejects the controller's kinematics.
+    noise : noise scales ``{"px", "rot", "trans"}`` [px, rad, m] to hold instead of
+        estimating them from ``prob``'s start values (to compare two fits'
+        ``cost`` under one noise model).
 
     Returns
     -------
@@ -435,10 +443,10 @@ def fit_kinematics(prob: KinematicProblem, mode: str = "auto") -> KinematicResul
     mask = np.ones(N_PARAMS, bool) if prob.mask is None else np.asarray(prob.mask, bool)
     sp = np.asarray(priors.sigma, dtype=float)
     free, held = identifiable(prob, sp, mask, prob.sigma_px)
-    sig0 = {"px": prob.sigma_px, "rot": prob.sigma_robot_rot_rad,
-            "trans": prob.sigma_robot_trans_m}
+    sig0 = dict(noise) if noise is not None else {
+        "px": prob.sigma_px, "rot": prob.sigma_robot_rot_rad, "trans": prob.sigma_robot_trans_m}
     ch = _Chain(prob, free, sp)
-    x, r, J, sig = _fit(ch, sig0, estimate_noise=True)
+    x, r, J, sig = _fit(ch, sig0, estimate_noise=noise is None)
     k = len(free)
     data_rows = slice(0, len(r) - k)
     cost_on = float(r[data_rows] @ r[data_rows])
@@ -474,5 +482,5 @@ def fit_kinematics(prob: KinematicProblem, mode: str = "auto") -> KinematicResul
         X=X, Y=Y, theta=theta, sigma=sigma, names=parameter_names(), free=free, held=held,
         covariance=cov, correlations=corr, sigma_px=sig["px"],
         sigma_robot_rot_rad=sig["rot"], sigma_robot_trans_m=sig["trans"],
-        statistic=statistic, dof=k, p_value=p, used=used, reason=reason,
+        statistic=statistic, dof=k, p_value=p, cost=float(r @ r), used=used, reason=reason,
     )

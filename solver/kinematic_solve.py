@@ -11,6 +11,15 @@ kinematics (:func:`solver.touch.task_transform`), and the estimate in the
 physical arm's frame goes under ``kinematics`` with the parameters, their
 1-sigmas and what was held. Otherwise the result stays the transform-only one
 and ``kinematics`` says why.
+
+The intrinsics are chosen again under the kinematic model. The transform-only
+solve sees the arm's systematic error as misfit, and refined intrinsics absorb
+part of it (a focal length a few pixels off, a camera pose a millimetre off
+along its axis). So when that solve chose to refine them, the arm is fitted
+with the given and with the refined intrinsics, under one noise model, and
+the refined ones are kept only when the likelihood-ratio test of
+:func:`solver.calibrate.select_intrinsics_refinement` (its level, one degree
+of freedom per refined intrinsic) still prefers them with the arm modelled.
 """
 
 from __future__ import annotations
@@ -18,6 +27,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+from scipy.stats import chi2
 
 from solver.kinematic_fit import KinematicProblem, KinematicResult, check_joints, fit_kinematics
 from solver.kinematic_model import ArmGeometry, default_priors, parameter_names
@@ -25,15 +35,21 @@ from solver.problem import (
     CalibrationError,
     HandEyeProblem,
     HandEyeResult,
+    Intrinsics,
     Sample,
     unknown_names,
 )
+from solver.refine import intrinsics_prior_sigma
 from solver.touch import task_of_samples, task_transform
 from solver.transforms import transform_to_pose
 
 KINEMATICS_MODES = ("auto", "on", "off")
 DEFAULT_ACCURACY_MM = 0.5
 """Prior 1-sigma of the arm's link errors when no accuracy is declared [mm]."""
+
+INTRINSICS_TEST_LEVEL = 1e-3
+"""False-alarm rate of the test that keeps refined intrinsics under the kinematic model
+(the transform-only choice's level, :data:`solver.calibrate.INTRINSICS_TEST_LEVEL`)."""
 
 KINEMATICS_SCHEMA = "handeye-kinematics/1"
 KINEMATICS_SCHEMA_VERSION = 1
@@ -107,20 +123,32 @@ def with_kinematics(problem: HandEyeProblem, samples: list[Sample], result: Hand
             raise CalibrationError("solve.kinematics: on needs the corners of every sample")
         return result
     accuracy = accuracy_mm if accuracy_mm > 0 else DEFAULT_ACCURACY_MM
+    refined = float(noise.get("intrinsics_refined", 0.0)) == 1.0
     kp = KinematicProblem(
         setup=problem.setup, arm=problem.arm, joints=joints, T_base_flange=flanges,
         points_target_m=[d.points_target_m for d in dets], corners_px=[d.corners_px for d in dets],
-        intrinsics=result.intrinsics, X0=result.X, Y0=result.Y,
+        intrinsics=problem.intrinsics if refined else result.intrinsics, X0=result.X, Y0=result.Y,
         priors=default_priors(problem.arm, accuracy),
         sigma_px=max(float(noise.get("pixel_px", 0.2)), 1e-3),
         sigma_robot_rot_rad=max(np.radians(float(noise.get("robot_rotation_deg", 0.01))), 1e-6),
         sigma_robot_trans_m=max(1e-3 * float(noise.get("robot_translation_mm", 0.1)), 1e-6),
         indices=[s.index for s in samples],
     )
-    kr = fit_kinematics(kp, mode)
+    kr, choice = _fit_choosing_intrinsics(kp, mode, problem.intrinsics,
+                                          result.intrinsics if refined else None)
     block = kinematics_block(problem.setup, kr, mode, problem.arm.to_dict())
+    if choice is not None:
+        if not kr.used:
+            choice["reason"] += ("; the kinematic model is not used, so the transform-only "
+                                 "solve's refined intrinsics stand")
+        block["intrinsics"] = choice
     if not kr.used:
         return replace(result, kinematics=block)
+    if choice is not None and choice["kept"] == "given":
+        result = replace(
+            result, intrinsics=problem.intrinsics,
+            method=result.method.replace("+intrinsics", ""),
+            noise={**result.noise, "intrinsics_refined": 0.0})
     task = problem.task or task_of_samples(list(flanges))
     tt = task_transform(problem.setup, problem.arm, kr.theta, kr.X, joints, task)
     block["task"] = task.to_dict()
@@ -129,6 +157,33 @@ def with_kinematics(problem: HandEyeProblem, samples: list[Sample], result: Hand
                                          "poses": tt.n_poses}
     return replace(result, X=tt.X, Y=kr.Y, kinematics=block,
                    method=result.method + "+kinematics")
+
+
+def _fit_choosing_intrinsics(kp: KinematicProblem, mode: str, given: Intrinsics,
+                             refined: Intrinsics | None) -> tuple[KinematicResult, dict | None]:
+    """The kinematic fit with the intrinsics chosen under it (module docstring).
+
+    ``kp`` holds the given intrinsics; ``refined`` are the transform-only solve's
+    refined ones (None: it kept the given, and so does this). Returns the fit
+    kept and, with ``refined``, the choice as the ``kinematics.intrinsics``
+    block: ``kept`` (``given`` | ``refined``), ``likelihood_ratio``, ``dof``.
+    """
+    kr = fit_kinematics(kp, mode)
+    if refined is None:
+        return kr, None
+    noise = {"px": kr.sigma_px, "rot": kr.sigma_robot_rot_rad, "trans": kr.sigma_robot_trans_m}
+    kp_refined = replace(kp, intrinsics=refined)
+    at_common = fit_kinematics(kp_refined, mode, noise=noise)
+    dof = len(intrinsics_prior_sigma(given))
+    lr = float(kr.cost - at_common.cost)
+    keep = lr > float(chi2.ppf(1.0 - INTRINSICS_TEST_LEVEL, dof))
+    choice = {"kept": "refined" if keep else "given", "likelihood_ratio": lr, "dof": dof,
+              "reason": (f"likelihood ratio {lr:.1f} on {dof} intrinsics with the arm modelled "
+                         f"({'>' if keep else '<='} the {INTRINSICS_TEST_LEVEL:g} level): "
+                         + ("the refined intrinsics fit better" if keep else
+                            "the arm's error, not the lens, explained the misfit; "
+                            "the given intrinsics are kept"))}
+    return (fit_kinematics(kp_refined, mode) if keep else kr), choice
 
 
 def check_kinematics_schema(block: dict) -> None:

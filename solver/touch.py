@@ -107,6 +107,27 @@ def _nearest(seeds: list[Array], arm: ArmGeometry, W: Array) -> Array:
     return np.array(seeds[int(np.argmin(d))])
 
 
+def _ik_seed(seeds: list[Array], arm: ArmGeometry, W: Array, q_ref: Array | None) -> Array:
+    """Start joints for the controller's IK of flange pose ``W`` on the branch it takes.
+
+    With ``q_ref`` (the joints the arm works near): ``q_ref`` turned about joint 1 by
+    the azimuth from its flange to ``W``'s. Turning joint 1 moves the arm rigidly
+    about the base axis, so the seed keeps ``q_ref``'s shoulder, elbow and wrist
+    branch, the solution nearest ``q_ref`` that the controller's IK (and
+    :func:`planner.kinematics` nearest-solution choice) takes; a Newton step from
+    ``q_ref`` itself wanders to another branch when the azimuths differ by much,
+    and a physical arm's error differs between branches. Without ``q_ref``: the
+    seed (calibration station or pose solved before) whose flange is nearest ``W``.
+    """
+    if q_ref is None:
+        return _nearest(seeds, arm, W)
+    q = np.asarray(q_ref, dtype=float).copy()
+    F0 = fk(arm, q[None])[0]
+    turn = np.arctan2(W[1, 3], W[0, 3]) - np.arctan2(F0[1, 3], F0[0, 3])
+    q[0] += (turn + np.pi) % (2.0 * np.pi) - np.pi
+    return q
+
+
 def task_transform(setup: str, arm: ArmGeometry, theta: Array, X_physical: Array,
                    sample_joints: Array, task: TaskVolume, per_axis: int = 3) -> TaskTransform:
     """The camera pose minimising the predicted touch error over the task volume.
@@ -139,7 +160,7 @@ def task_transform(setup: str, arm: ArmGeometry, theta: Array, X_physical: Array
         R = W[:3, :3]
         tip = R @ task.tcp_m + W[:3, 3]
         commanded = tip.copy()
-        q = _nearest(seeds, arm, W)
+        q = _ik_seed(seeds, arm, W, task.q_ref)
         ok = False
         for _ in range(4):
             C = np.eye(4)
@@ -315,7 +336,7 @@ def touch_error_map(setup: str, arm: ArmGeometry, theta: Array, theta_cov: Array
             j = k % len(joints_obs)
             seen = invert_transform(F_obs_phys[j] @ X_physical) @ np.r_[p, 1.0]
             target = (F_obs_ctrl[j] @ X_used @ seen)[:3]
-        q0 = _nearest(seeds, arm, W)
+        q0 = _ik_seed(seeds, arm, W, task.q_ref)
         q, ok = ik_numeric(arm, _flange_at_tip(R, target, task.tcp_m), q0, tol_m=1e-9,
                            tol_rad=1e-9, max_iterations=60)
         qp, okp = (ik_numeric(arm, W, q, theta, tol_m=1e-9, tol_rad=1e-9, max_iterations=60)

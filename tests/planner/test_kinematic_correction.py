@@ -12,8 +12,8 @@ from planner.kinematic_correction import (
     correct_poses,
     physical_flange_pose,
 )
+from planner.kinematics import branch_of, ik_all
 from planner.kinematics import fk as fk_pose
-from planner.kinematics import ik_all
 from planner.models import calibrated_model, get_model
 from solver.kinematic_model import N_PARAMS, fk, gravity_torques, parameter_names
 from solver.transforms import pose_to_transform
@@ -42,6 +42,14 @@ def test_commanded_pose_brings_the_physical_flange_to_the_wanted_pose():
     reached = physical_flange_pose(ARM, theta, q)
     assert np.abs(reached - wanted).max() < 1e-8
     assert np.linalg.norm(cmd.command[0][:3, 3] - wanted[:3, 3]) > 1e-4
+
+
+def test_the_corrected_joints_keep_the_reference_branch():
+    q_ref = np.array([2.92, -1.33, 0.94, -1.19, -1.63, 2.81])  # a tool-down working pose
+    wanted = pose_to_transform([0.0, 0.5, 0.12, np.pi, 0.0, 0.0])  # 80 degrees of base turn
+    cmd = correct_poses(ARM, _theta(), wanted[None], q_ref=q_ref)
+    model = get_model("ur5e")
+    assert branch_of(model, cmd.joints[0]) == branch_of(model, q_ref)
 
 
 def test_exact_arm_commands_the_wanted_pose_itself():

@@ -15,6 +15,7 @@ from planner.kinematics import (
     geometric_jacobian,
     ik_all,
     ik_analytic,
+    ik_keeping_branch,
     ik_nearest,
     ik_numeric,
     jacobian_body,
@@ -434,6 +435,32 @@ def test_ik_nearest_restricted_to_a_branch_returns_that_branch():
         assert found is not None
         assert branch_of(model, found) == b
         _assert_reproduces(model, found, T)
+
+
+TOOL_DOWN = np.diag([1.0, -1.0, -1.0])
+"""A flange pointing straight down (rotation vector [pi, 0, 0])."""
+
+
+def _tool_down_at(x_m: float, y_m: float, z_m: float) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = TOOL_DOWN, [x_m, y_m, z_m]
+    return T
+
+
+def test_ik_keeping_branch_stays_on_the_reference_branch_where_the_nearest_flips():
+    model = get_model("ur5e")
+    q_ref = np.array([2.92, -1.33, 0.94, -1.19, -1.63, 2.81])  # a tool-down working pose
+    W = _tool_down_at(0.0, 0.5, 0.12)  # 80 degrees of base turn away, tool still down
+    nearest = ik_nearest(model, W, q_ref)
+    kept = ik_keeping_branch(model, W, q_ref)
+    assert branch_of(model, nearest) != branch_of(model, q_ref)  # the flip it avoids
+    assert branch_of(model, kept) == branch_of(model, q_ref)
+    _assert_reproduces(model, kept, W)
+
+
+def test_ik_keeping_branch_is_none_out_of_reach():
+    q_ref = np.array([0.5, -1.3, 1.4, -1.6, -1.4, 0.3])
+    assert ik_keeping_branch(get_model("ur5e"), _tool_down_at(3.0, 0.0, 0.3), q_ref) is None
 
 
 def test_ik_nearest_picks_the_whole_turn_copy_closest_to_the_reference():

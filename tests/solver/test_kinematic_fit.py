@@ -16,10 +16,12 @@ from solver.problem import CalibrationError, HandEyeProblem, TargetSpec
 from solver.synthetic import (
     PhysicalArm,
     default_intrinsics,
+    default_target,
     default_unknowns,
     exact_arm,
     make_joint_scene,
     random_joint_stations,
+    random_physical_arm,
 )
 
 ARM = arm_geometry("ur5e", 0.6, (0.0, 0.0, 0.04))
@@ -128,3 +130,40 @@ def test_the_flange_twist_of_small_parameters_is_their_jacobian_times_them():
     for k in range(len(q)):
         twist = se3_log(invert_transform(fk(ARM, q[k:k + 1])[0]) @ fk(ARM, q[k:k + 1], theta)[0])
         np.testing.assert_allclose(G[k] @ theta, twist, atol=0.02 * np.abs(twist).max())
+
+
+@pytest.fixture(scope="module")
+def arm_error_read_as_lens_error():
+    """An eye-in-hand scene whose arm error the transform-only solve absorbs by refining
+    the intrinsics (focal length about 2 px off): the touch benchmark's eye-in-hand
+    seed 1 (UR5e, DH errors on links 1-5, joint offsets, compliance, 25 stations, 0.2 px
+    noise)."""
+    rng = np.random.default_rng(1001)
+    arm = arm_geometry("ur5e", 0.6, (0.0, 0.0, 0.04))
+    physical = random_physical_arm(arm, rng, stiffness_nm_per_rad=(1.5e5,) * 3 + (5e4,) * 3,
+                                   flange_errors=False)
+    intr, target = default_intrinsics(), default_target()
+    X, Y = default_unknowns("eye_in_hand", rng)
+    q = random_joint_stations("eye_in_hand", intr, target, X, Y, physical, 25, rng)
+    scene = make_joint_scene("eye_in_hand", intr, target, X, Y, physical, q,
+                             pixel_noise_px=0.2, repeatability_m=1e-5, rng=rng)
+    scene.problem.arm = arm
+    off = calibrate(scene.problem, SolveOptions(kinematics="off", robot_accuracy_mm=0.3))
+    auto = calibrate(scene.problem, SolveOptions(kinematics="auto", robot_accuracy_mm=0.3))
+    return scene, off, auto
+
+
+def test_intrinsics_that_absorbed_the_arms_error_are_given_back_under_the_kinematic_model(
+        arm_error_read_as_lens_error):
+    scene, off, auto = arm_error_read_as_lens_error
+    assert off.method.endswith("+intrinsics")  # the transform-only solve refined them
+    assert auto.kinematics["used"] and auto.kinematics["intrinsics"]["kept"] == "given"
+    assert auto.intrinsics == scene.problem.intrinsics
+    assert "+intrinsics" not in auto.method and auto.noise["intrinsics_refined"] == 0.0
+
+
+def test_the_camera_pose_in_the_physical_arm_is_not_biased_by_refined_intrinsics(
+        arm_error_read_as_lens_error):
+    scene, _, auto = arm_error_read_as_lens_error
+    X_physical = np.array(auto.kinematics["T_flange_camera"])
+    assert np.linalg.norm(X_physical[:3, 3] - scene.X_true[:3, 3]) < 0.3e-3  # 1 mm before
