@@ -46,26 +46,19 @@ def sim_run(tmp_path_factory):
 
 
 def test_hand_eye_solved_with_the_fitted_intrinsics_is_within_1mm_and_a_tenth_degree(
-    sim_run, tmp_path,
+    sim_run, demo_sim_run, tmp_path,
 ) -> None:
-    """A calibration run's data (frames of the true camera), solved with the
-    camera model the intrinsics step fitted instead of the true one."""
+    """A calibration run's data (frames of the true camera: the session's demo run,
+    tests/e2e/demo_run.py), solved with the camera model the intrinsics step fitted
+    instead of the true one."""
     cfg, _, outcome, _ = sim_run
-    doc = yaml.safe_load((CONFIGS / "sim.yaml").read_text())
-    doc["sim"]["time_scale"] = 20.0
-    doc["robot"]["host"] = free_loopback_host()
-    config_path = tmp_path / "sim.yaml"
-    config_path.write_text(yaml.safe_dump(doc))
 
     def cli(*args: str) -> subprocess.CompletedProcess:
         return subprocess.run([sys.executable, "-m", "service.cli", *args], capture_output=True,
                               text=True, timeout=280)
 
-    r = cli("calibrate", "--config", str(config_path), "--out", str(tmp_path / "runs"),
-            "--json", "--n-poses", "12")
-    assert r.returncode in (0, 3), r.stderr[-2000:]
     ds = tmp_path / "dataset"
-    assert cli("export", json.loads(r.stdout)["mcap_path"], str(ds)).returncode == 0
+    assert cli("export", demo_sim_run[0]["mcap_path"], str(ds)).returncode == 0
     meta = yaml.safe_load((ds / "dataset.yaml").read_text())
     fitted = outcome.report.intrinsics
     meta["camera"]["K"] = np.asarray(fitted.K).tolist()

@@ -52,21 +52,10 @@ def run(cfg, text, n_poses: int, cancel_at_pose: int | None = None, **kw):
 
 
 @pytest.fixture(scope="module")
-def cli_run(tmp_path_factory):
-    """The README's demo path: ``handeye calibrate --json`` on the simulated cell."""
-    tmp = tmp_path_factory.mktemp("cli")
-    doc = yaml.safe_load((CONFIGS / "sim.yaml").read_text())
-    doc["sim"]["time_scale"] = 20.0
-    doc["robot"]["host"] = free_loopback_host()
-    cfg_path = tmp / "sim.yaml"
-    cfg_path.write_text(yaml.safe_dump(doc))
-    r = subprocess.run(
-        [sys.executable, "-m", "service.cli", "calibrate", "--config", str(cfg_path),
-         "--out", str(tmp / "runs"), "--json", "--n-poses", "12"],
-        capture_output=True, text=True, timeout=280,
-    )
-    assert r.returncode == 0, r.stderr[-3000:]
-    return json.loads(r.stdout), load_config(cfg_path), tmp
+def cli_run(demo_sim_run):
+    """The README's demo path: ``handeye calibrate --json`` on the simulated cell (the
+    session's shared run, tests/e2e/demo_run.py)."""
+    return demo_sim_run
 
 
 def test_calibration_recovers_the_simulated_truth_within_3_sigma(cli_run):

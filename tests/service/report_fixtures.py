@@ -1,40 +1,26 @@
 """One confirmed calibration on the simulated UR controller, shared by every report test.
 
 The run (real ur_rtde against the simulated controller, about half a minute) is made
-once per test session: :func:`confirmed_sim_run` is registered in ``tests/conftest.py``,
-so the service, archive and browser report tests read the same log. Under pytest-xdist
-the first worker to need it makes it in the session's shared temporary folder while
-the other waits on a lock, and both read it, so its readers need not share a worker.
+once per test session (:func:`tests.session_runs.once_per_session`):
+:func:`confirmed_sim_run` is registered in ``tests/conftest.py``, so the service,
+archive and browser report tests read the same log.
 """
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import threading
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 import yaml
 
+from tests.session_runs import once_per_session
+
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 APPROVER = "operator at the terminal (user qe)"
 
 
-@contextlib.contextmanager
-def _locked(path: Path) -> Iterator[None]:
-    """An exclusive lock on ``path`` (created), held while the block runs."""
-    with open(path, "a") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
-
-
-def make_confirmed_run(folder: Path) -> Path:
-    """Run the confirmed calibration with its output in ``folder``; the path of its log."""
+def _confirmed_run(folder: Path) -> dict:
     from service.config import parse_config
     from service.run.events import Approval
     from service.run.runner import RunOptions, run_calibration
@@ -50,20 +36,12 @@ def make_confirmed_run(folder: Path) -> Path:
                           RunOptions(n_poses=6, approve=lambda plan, preview: Approval(
                               True, by=APPROVER)), lambda ev: None, threading.Event())
     assert out.state == "succeeded", out.error
-    return Path(out.mcap_path)
+    return {"mcap_path": str(out.mcap_path)}
 
 
 @pytest.fixture(scope="session")
 def confirmed_sim_run(tmp_path_factory: pytest.TempPathFactory, worker_id: str) -> Path:
     """The run log of a calibration approved by :data:`APPROVER`, with the target hidden
     at pose 2 (one rejected sample). Read it only: every reader gets the same file."""
-    if worker_id == "master":  # not under xdist
-        return make_confirmed_run(tmp_path_factory.mktemp("report-sim"))
-    shared = tmp_path_factory.getbasetemp().parent  # this session's, common to its workers
-    made = shared / "report-sim.path"
-    with _locked(shared / "report-sim.lock"):
-        if not made.exists():
-            folder = shared / "report-sim"
-            folder.mkdir(exist_ok=True)
-            made.write_text(str(make_confirmed_run(folder)))
-    return Path(made.read_text())
+    run = once_per_session(tmp_path_factory, worker_id, "report-sim", _confirmed_run)
+    return Path(run["mcap_path"])
