@@ -26,23 +26,24 @@ class UserError(Exception):
     """An error whose message is the whole story for the user."""
 
 
-def _user_errors() -> tuple[type[BaseException], ...]:
-    from planner.plan import PlanningError
-    from service.camera.base import CameraError
-    from service.config import ConfigError
-    from service.correct import CorrectError
-    from service.dataset import DatasetError
-    from service.log.archive import ArchiveError
-    from service.log.logreader import LogError
-    from service.log.report import ReportError
-    from service.robot.base import RobotError
-    from service.run.planfile import PlanFileError
-    from service.run.simcell import SimCellError
-    from solver.problem import CalibrationError
+#: Where the errors whose message is the whole story for the user are defined.
+_USER_ERROR_CLASSES = (
+    ("service.config", "ConfigError"), ("service.dataset", "DatasetError"),
+    ("solver.problem", "CalibrationError"), ("planner.plan", "PlanningError"),
+    ("service.log.logreader", "LogError"), ("service.log.report", "ReportError"),
+    ("service.robot.base", "RobotError"), ("service.camera.base", "CameraError"),
+    ("service.run.simcell", "SimCellError"), ("service.run.planfile", "PlanFileError"),
+    ("service.correct", "CorrectError"), ("service.log.archive", "ArchiveError"),
+)
 
-    return (UserError, ConfigError, DatasetError, CalibrationError, PlanningError, LogError,
-            ReportError, RobotError, CameraError, SimCellError, PlanFileError, CorrectError,
-            ArchiveError, FileNotFoundError)
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """The user errors among the modules this command imported: the error being handled is
+    an instance of a class whose module is imported, and importing the others (the report's
+    plotting, the archive's S3 client) made every error exit about a second slower."""
+    loaded = (getattr(sys.modules[module], name) for module, name in _USER_ERROR_CLASSES
+              if module in sys.modules)
+    return (UserError, *loaded, FileNotFoundError)
 
 
 def _dump(obj: dict) -> str:
