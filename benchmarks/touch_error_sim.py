@@ -4,7 +4,8 @@ The planned-run twin of :mod:`benchmarks.touch_error` (issue 24.6). For every
 setup (``configs/sim.yaml`` eye-to-hand, ``configs/sim-eye-in-hand.yaml``),
 arm and seed: a calibration run (:func:`service.run.runner.run_calibration`:
 the real ur_rtde client against the simulated controller, rendered images,
-the planner's stations, approved automatically, ``solve.kinematics: on``)
+the planner's stations, approved automatically, ``solve.kinematics: auto``,
+or as ``--kinematics`` says)
 with the physical arm set explicitly under ``sim.arm``
 (:meth:`service.sim.arm.ErrorModel.from_spec`) as the synthetic benchmark
 draws it: DH errors 0.3 mm / 0.3 mrad on links 1-5, joint offsets 0.4 mrad,
@@ -15,9 +16,10 @@ exactly. The controller serves the nominal model; the encoders have no
 repeatability noise (the logged joints are the true ones).
 
 The task volume (``task:`` of the config: tool pointing down, 12 cm TCP) is
-the box of 40 test objects drawn as the synthetic benchmark draws them (on
-the table in the true camera's view, eye-to-hand; around the target,
-eye-in-hand: seen from a station of the run). The touch error of each answer
+the synthetic benchmark's working box (a 40 cm square on the table where the
+true camera looks, eye-to-hand, or around the target, eye-in-hand), and the 40
+test objects are drawn in it as that benchmark draws them (eye-in-hand: each
+seen from a station of the run). The touch error of each answer
 is evaluated with the simulator's truth (``sim.truth`` and the
 :class:`~service.sim.arm.ErrorModel`) by :func:`benchmarks.touch_error.evaluate`:
 today's solve (the run's data re-solved with ``kinematics: off``), the run's
@@ -44,6 +46,7 @@ from benchmarks.touch_error import (
     ARMS,
     TCP_M,
     _objects,
+    _task_box,
     evaluate,
     print_header,
     print_medians,
@@ -56,6 +59,7 @@ from solver.problem import Intrinsics, unknown_names
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 CONFIG_OF = {"eye_to_hand": "sim.yaml", "eye_in_hand": "sim-eye-in-hand.yaml"}
 PAYLOAD_KG = 0.6
+KINEMATICS = "auto"  # set by --kinematics: the run's solve.kinematics
 STIFFNESS_NM_PER_RAD = [1.5e5, 1.5e5, 1.5e5, 5e4, 5e4, 5e4]
 
 
@@ -100,7 +104,8 @@ def run_sim(setup: str, arm_kind: str, seed: int, time_scale: float, tmp: Path) 
     cam = doc["camera"]
     intr = Intrinsics(K=np.array(cam["K"]), dist=np.array(cam["dist"]),
                       width=int(cam["width"]), height=int(cam["height"]))
-    objs = _objects(setup, intr, X, Y, rng)
+    box = _task_box(setup, X, Y)
+    objs = _objects(setup, intr, X, box, rng)
     cog = doc["sim"]["faults"]["controller"]["payload_cog_m"]
     doc["sim"]["arm"] = arm_spec(arm_kind, rng, cog)
     doc["sim"]["faults"]["controller"]["payload_kg"] = PAYLOAD_KG
@@ -109,8 +114,8 @@ def run_sim(setup: str, arm_kind: str, seed: int, time_scale: float, tmp: Path) 
     doc["robot"]["payload_kg"] = PAYLOAD_KG
     doc["robot"]["payload_cog_m"] = list(cog)
     doc["robot"]["host"] = free_loopback_host()
-    doc["solve"]["kinematics"] = "on"
-    doc["task"] = {"box_min_m": objs.min(axis=0).tolist(), "box_max_m": objs.max(axis=0).tolist(),
+    doc["solve"]["kinematics"] = KINEMATICS
+    doc["task"] = {"box_min_m": box[0].tolist(), "box_max_m": box[1].tolist(),
                    "tool_rotvecs": [[float(np.pi), 0.0, 0.0]], "tcp_m": TCP_M.tolist()}
     doc["output"]["dir"] = str(tmp / f"{setup}-{arm_kind}-{seed}")
     doc["output"]["live"] = {"enabled": False}
@@ -163,7 +168,11 @@ def main() -> None:
     ap.add_argument("--arms", nargs="+", default=list(ARMS), choices=ARMS)
     ap.add_argument("--time-scale", type=float, default=20.0,
                     help="sim.time_scale: simulated seconds per wall-clock second")
+    ap.add_argument("--kinematics", choices=("auto", "on"), default="auto",
+                    help="the runs' solve.kinematics (the plan is made for the model either way)")
     args = ap.parse_args()
+    global KINEMATICS
+    KINEMATICS = args.kinematics
     table: dict[tuple[str, str], list[dict]] = {}
     print_header("s (today's re-solve, the run)")
     with tempfile.TemporaryDirectory(prefix="touch-error-sim-") as tmp:
