@@ -4,14 +4,13 @@ The planned-run twin of :mod:`benchmarks.touch_error` (issue 24.6). For every
 setup (``configs/sim.yaml`` eye-to-hand, ``configs/sim-eye-in-hand.yaml``),
 arm and seed: a calibration run (:func:`service.run.runner.run_calibration`:
 the real ur_rtde client against the simulated controller, rendered images,
-the planner's stations, approved automatically, ``solve.kinematics: auto``,
-or as ``--kinematics`` says)
-with the physical arm set explicitly under ``sim.arm``
-(:meth:`service.sim.arm.ErrorModel.from_spec`) as the synthetic benchmark
-draws it: DH errors 0.3 mm / 0.3 mrad on links 1-5, joint offsets 0.4 mrad,
-stiffness 1.5e5 N m/rad at shoulder and elbow and a third of it at the
-wrist, 0.6 kg payload (stated on the pendant and in ``robot.payload_kg`` as
-well); or the same without compliance; or the controller's kinematics
+the planner's 25 stations (``--n-poses``), approved automatically,
+``solve.kinematics: auto`` or as ``--kinematics`` says) with the physical arm
+set explicitly under ``sim.arm`` (:meth:`service.sim.arm.ErrorModel.from_spec`)
+as the synthetic benchmark draws it: DH errors 0.3 mm / 0.3 mrad on links
+1-5, joint offsets 0.4 mrad, stiffness 1.5e5 N m/rad at shoulder and elbow
+and a third of it at the wrist, 0.6 kg payload (stated on the pendant and in
+``robot.payload_kg`` as well); or the same without compliance; or the controller's kinematics
 exactly. The controller serves the nominal model; the encoders have no
 repeatability noise (the logged joints are the true ones).
 
@@ -60,6 +59,7 @@ CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 CONFIG_OF = {"eye_to_hand": "sim.yaml", "eye_in_hand": "sim-eye-in-hand.yaml"}
 PAYLOAD_KG = 0.6
 KINEMATICS = "auto"  # set by --kinematics: the run's solve.kinematics
+N_POSES = 25  # set by --n-poses: the run's plan.n_poses (the synthetic benchmark's 25)
 STIFFNESS_NM_PER_RAD = [1.5e5, 1.5e5, 1.5e5, 5e4, 5e4, 5e4]
 
 
@@ -115,6 +115,7 @@ def run_sim(setup: str, arm_kind: str, seed: int, time_scale: float, tmp: Path) 
     doc["robot"]["payload_cog_m"] = list(cog)
     doc["robot"]["host"] = free_loopback_host()
     doc["solve"]["kinematics"] = KINEMATICS
+    doc["plan"]["n_poses"] = N_POSES
     doc["task"] = {"box_min_m": box[0].tolist(), "box_max_m": box[1].tolist(),
                    "tool_rotvecs": [[float(np.pi), 0.0, 0.0]], "tcp_m": TCP_M.tolist()}
     doc["output"]["dir"] = str(tmp / f"{setup}-{arm_kind}-{seed}")
@@ -168,11 +169,13 @@ def main() -> None:
     ap.add_argument("--arms", nargs="+", default=list(ARMS), choices=ARMS)
     ap.add_argument("--time-scale", type=float, default=20.0,
                     help="sim.time_scale: simulated seconds per wall-clock second")
+    ap.add_argument("--n-poses", type=int, default=25,
+                    help="plan.n_poses of the runs (the synthetic benchmark's station count)")
     ap.add_argument("--kinematics", choices=("auto", "on"), default="auto",
                     help="the runs' solve.kinematics (the plan is made for the model either way)")
     args = ap.parse_args()
-    global KINEMATICS
-    KINEMATICS = args.kinematics
+    global KINEMATICS, N_POSES
+    KINEMATICS, N_POSES = args.kinematics, int(args.n_poses)
     table: dict[tuple[str, str], list[dict]] = {}
     print_header("s (today's re-solve, the run)")
     with tempfile.TemporaryDirectory(prefix="touch-error-sim-") as tmp:
