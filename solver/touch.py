@@ -55,9 +55,20 @@ class TaskVolume:
                 "tool_rotvecs": self.tool_rotvecs.tolist(), "tcp_m": self.tcp_m.tolist()}
 
     def poses(self, per_axis: int = 3) -> list[Array]:
-        """Flange poses (4x4) whose tips fill the box on a grid, orientations taken in turn
-        (:func:`task_grid` with ``per_axis`` points along every axis)."""
-        return task_grid(self, per_axis, per_axis)[0]
+        """Flange poses (4x4) whose tips sample the box evenly, orientations taken in turn:
+        the centres of ``per_axis`` equal cells along every axis of non-zero extent.
+
+        A mean over these poses is the midpoint rule for the mean over the box (what
+        "over the working volume" means for a touch error); the edge-to-edge grid of
+        :func:`task_grid`, drawn as the map, would weight the box's faces and corners
+        as much as its inside.
+        """
+        axes = [lo + (hi - lo) * (np.arange(per_axis) + 0.5) / per_axis if hi > lo
+                else np.array([lo]) for lo, hi in zip(self.box_min_m, self.box_max_m,
+                                                      strict=True)]
+        tips = np.array(np.meshgrid(*axes, indexing="ij")).reshape(3, -1).T
+        return [_flange_at_tip(rotvec_to_matrix(self.tool_rotvecs[k % len(self.tool_rotvecs)]),
+                               tip, self.tcp_m) for k, tip in enumerate(tips)]
 
 
 def task_of_samples(T_base_flange: list[Array]) -> TaskVolume:
@@ -90,7 +101,8 @@ class TaskTransform:
     Attributes
     ----------
     X : (4, 4) ``T_base_camera`` / ``T_flange_camera`` for the controller's kinematics.
-    rms_mm, max_mm : predicted touch error over the task poses with ``X`` [mm].
+    rms_mm, max_mm : predicted touch error over the task poses with ``X`` [mm] (eye-in-hand:
+        each seen from every calibration station).
     n_poses : task poses reached (the physical arm's IK converged).
     """
 
@@ -137,10 +149,12 @@ def task_transform(setup: str, arm: ArmGeometry, theta: Array, X_physical: Array
     by fixed-point steps ``c += tip - physical_tip(ik(c))``, the controller's
     IK seeded from ``task.q_ref`` (else the samples' joints) and the poses
     solved before. The camera sees the tip at ``inv(X_physical) @ tip``
-    (eye-to-hand) or, from the samples' stations taken in turn as observation
-    poses, at ``inv(F_phys(q_obs) X_physical) @ tip`` (eye-in-hand), and the
-    user maps it with the controller's pose ``fk(q_obs)``. The result is the
-    rigid transform fitting those pairs (:func:`kabsch`).
+    (eye-to-hand) or, from every one of the samples' stations as an observation
+    pose, at ``inv(F_phys(q_obs) X_physical) @ tip`` (eye-in-hand: where the arm
+    looks from matters as much as where it touches, since the arm's error at the
+    observation pose moves what the camera reports), and the user maps it with
+    the controller's pose ``fk(q_obs)``. The result is the rigid transform
+    fitting those pairs (:func:`kabsch`).
 
     Parameters
     ----------
@@ -155,8 +169,8 @@ def task_transform(setup: str, arm: ArmGeometry, theta: Array, X_physical: Array
     joints_obs = np.asarray(sample_joints, dtype=float)
     F_obs_phys = fk(arm, joints_obs, theta)
     F_obs_ctrl = fk(arm, joints_obs)
-    cam_pts, targets = [], []
-    for k, W in enumerate(task.poses(per_axis)):
+    cam_pts, targets, reached = [], [], 0
+    for W in task.poses(per_axis):
         R = W[:3, :3]
         tip = R @ task.tcp_m + W[:3, 3]
         commanded = tip.copy()
@@ -174,21 +188,22 @@ def task_transform(setup: str, arm: ArmGeometry, theta: Array, X_physical: Array
         if not ok:
             continue
         seeds.append(q)
+        reached += 1
         if setup == "eye_to_hand":
             cam_pts.append(invert_transform(X_physical)[:3] @ np.r_[tip, 1.0])
             targets.append(commanded)
         else:
-            j = k % len(joints_obs)
-            cam = invert_transform(F_obs_phys[j] @ X_physical)
-            cam_pts.append(cam[:3] @ np.r_[tip, 1.0])
-            targets.append(invert_transform(F_obs_ctrl[j])[:3] @ np.r_[commanded, 1.0])
-    if len(cam_pts) < 3:
+            for j in range(len(joints_obs)):
+                cam = invert_transform(F_obs_phys[j] @ X_physical)
+                cam_pts.append(cam[:3] @ np.r_[tip, 1.0])
+                targets.append(invert_transform(F_obs_ctrl[j])[:3] @ np.r_[commanded, 1.0])
+    if reached < 3:
         raise ValueError("the physical arm reaches fewer than 3 poses of the task volume")
     P, C = np.array(cam_pts), np.array(targets)
     X = kabsch(P, C)
     err = np.linalg.norm((P @ X[:3, :3].T + X[:3, 3]) - C, axis=1)
     return TaskTransform(X=X, rms_mm=1000.0 * float(np.sqrt(np.mean(err**2))),
-                         max_mm=1000.0 * float(err.max()), n_poses=len(P))
+                         max_mm=1000.0 * float(err.max()), n_poses=reached)
 
 
 # --- the predicted touch error over the task volume, point by point ---------------------

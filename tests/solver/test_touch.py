@@ -35,6 +35,26 @@ def test_on_a_deviating_arm_the_camera_pose_absorbs_what_a_transform_can():
     assert kept.rms_mm < 0.2
 
 
+def test_the_task_poses_are_the_centres_of_equal_cells_of_the_box():
+    task = TaskVolume([0.2, -0.2, 0.1], [0.6, 0.2, 0.1], [[np.pi, 0.0, 0.0]], [0.0, 0.0, 0.12])
+    tips = np.array([W[:3, :3] @ task.tcp_m + W[:3, 3] for W in task.poses(2)])
+    np.testing.assert_allclose(np.unique(tips[:, 0]), [0.3, 0.5], atol=1e-12)
+    np.testing.assert_allclose(np.unique(tips[:, 1]), [-0.1, 0.1], atol=1e-12)
+    np.testing.assert_allclose(tips[:, 2], 0.1, atol=1e-12)  # a flat box: its one level
+
+
+def test_the_eye_in_hand_camera_pose_weighs_every_station_alike():
+    X, _ = default_unknowns("eye_in_hand", np.random.default_rng(1))
+    theta = _one_param("q_offset_j2", 1e-3) + _one_param("link3_tx", 0.5e-3)
+    stations = SEED_JOINTS_RAD["eye_in_hand"] + np.random.default_rng(2).normal(
+        scale=0.2, size=(40, 6))  # more stations than task poses
+    flat = TaskVolume([0.3, -0.2, 0.0], [0.55, 0.2, 0.0], [[np.pi, 0.0, 0.0]],
+                      [0.0, 0.0, 0.12], q_ref=SEED_JOINTS_RAD["eye_in_hand"])
+    one = task_transform("eye_in_hand", ARM, theta, X, stations, flat)
+    other = task_transform("eye_in_hand", ARM, theta, X, stations[::-1], flat)
+    assert np.abs(one.X - other.X).max() < 1e-9
+
+
 @pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-4, 0.3, 2.0, np.pi - 2e-3, np.pi - 1e-4, np.pi])
 def test_the_ik_rotation_log_is_the_rotation_vector(angle):
     from solver.kinematic_model import _rotation_log
