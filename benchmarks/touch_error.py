@@ -3,15 +3,15 @@
 For every setup (eye-to-hand, eye-in-hand), arm and seed: a physical arm
 (:func:`solver.synthetic.random_physical_arm`: DH errors 0.3 mm / 0.3 mrad,
 joint offsets 0.4 mrad, stiffness 1.5e5 N m/rad at shoulder and elbow and a
-third of it at the wrist, 0.6 kg payload; or the same without compliance; or
-the controller's kinematics exactly), 25 stations over the joint space where
-the target is seen (corners with 0.2 px noise, 0.01 mm repeatability), and
-40 test objects drawn uniformly in a working box on the table (the solve's
-``task``: a 40 cm square where the camera looks, :data:`TASK_SIDE_M`) and in the
-camera's view, touched with a 12 cm tool pointing down. The camera sees each
-object exactly (eye-in-hand: from a station of the calibration); the answer
-turns it into a target, the controller's IK gives the joints, and the physical
-arm's tip lands off it.
+third of it at the wrist, 0.6 kg payload; or the same with twice the DH errors
+and offsets; or the same without compliance; or the controller's kinematics
+exactly), 25 stations over the joint space where the target is seen (corners
+with 0.2 px noise, 0.01 mm repeatability), and 40 test objects drawn uniformly
+in a working box on the table (the solve's ``task``: a 40 cm square where the
+camera looks, :data:`TASK_SIDE_M`) and in the camera's view, touched with a
+12 cm tool pointing down. The camera sees each object exactly (eye-in-hand: from
+a station of the calibration); the answer turns it into a target, the
+controller's IK gives the joints, and the physical arm's tip lands off it.
 
 Answers: today's solve (``kinematics: off``); the kinematic solve's transform
 (``auto``, 24.4a); the kinematic solve with the correction
@@ -52,7 +52,10 @@ from solver.transforms import invert_transform, rotvec_to_matrix
 
 TCP_M = np.array([0.0, 0.0, 0.12])
 R_DOWN = rotvec_to_matrix([np.pi, 0.0, 0.0])
-ARMS = ("errors", "no_compliance", "exact")
+ARMS = ("errors", "large", "no_compliance", "exact")
+"""The physical arms: the issue's (``errors``), the same with twice the DH errors and
+joint offsets (``large``), without compliance, and the controller's kinematics."""
+ERROR_SCALE = {"errors": 1.0, "large": 2.0, "no_compliance": 1.0}
 DEBUG = False
 FLANGE_ERRORS = False
 """DH errors on the flange link (6) are TCP errors: they move the tool and the
@@ -123,7 +126,10 @@ def run_scene(setup, arm_kind, seed, n_stations=25):
     if arm_kind == "exact":
         phys = exact_arm(arm)
     else:
-        phys = random_physical_arm(arm, rng, stiffness_nm_per_rad=None
+        k = ERROR_SCALE[arm_kind]
+        phys = random_physical_arm(arm, rng, length_error_m=k * 0.3e-3,
+                                   angle_error_rad=k * 0.3e-3, joint_offset_rad=k * 0.4e-3,
+                                   stiffness_nm_per_rad=None
                                    if arm_kind == "no_compliance" else
                                    (1.5e5, 1.5e5, 1.5e5, 5e4, 5e4, 5e4),
                                    flange_errors=FLANGE_ERRORS)

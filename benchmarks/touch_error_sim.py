@@ -1,16 +1,17 @@
 """Touch error of hand-eye answers from planned runs on a simulated cell whose arm differs.
 
 The planned-run twin of :mod:`benchmarks.touch_error` (issue 24.6). For every
-setup (``configs/sim.yaml`` eye-to-hand, ``configs/sim-eye-in-hand.yaml``),
-arm and seed: a calibration run (:func:`service.run.runner.run_calibration`:
-the real ur_rtde client against the simulated controller, rendered images,
-the planner's 25 stations (``--n-poses``), approved automatically,
+setup (``configs/sim.yaml`` eye-to-hand, ``configs/sim-eye-in-hand.yaml``), arm
+and seed: a calibration run (:func:`service.run.runner.run_calibration`: the
+real ur_rtde client against the simulated controller, rendered images, the
+planner's 25 stations (``--n-poses``), approved automatically,
 ``solve.kinematics: auto`` or as ``--kinematics`` says) with the physical arm
 set explicitly under ``sim.arm`` (:meth:`service.sim.arm.ErrorModel.from_spec`)
-as the synthetic benchmark draws it: DH errors 0.3 mm / 0.3 mrad on links
-1-5, joint offsets 0.4 mrad, stiffness 1.5e5 N m/rad at shoulder and elbow
-and a third of it at the wrist, 0.6 kg payload (stated on the pendant and in
-``robot.payload_kg`` as well); or the same without compliance; or the controller's kinematics
+as the synthetic benchmark draws it: DH errors 0.3 mm / 0.3 mrad on links 1-5,
+joint offsets 0.4 mrad, stiffness 1.5e5 N m/rad at shoulder and elbow and a
+third of it at the wrist, 0.6 kg payload (stated on the pendant and in
+``robot.payload_kg`` as well); or the same with twice the DH errors and
+offsets; or the same without compliance; or the controller's kinematics
 exactly. The controller serves the nominal model; the encoders have no
 repeatability noise (the logged joints are the true ones).
 
@@ -43,6 +44,7 @@ import yaml
 
 from benchmarks.touch_error import (
     ARMS,
+    ERROR_SCALE,
     TCP_M,
     _objects,
     _task_box,
@@ -68,15 +70,15 @@ def arm_spec(arm_kind: str, rng: np.random.Generator, payload_cog_m) -> dict:
     :func:`solver.synthetic.random_physical_arm` draws it (no flange-link errors)."""
     if arm_kind == "exact":
         return {"payload_kg": PAYLOAD_KG, "payload_cog_m": list(payload_cog_m)}
-    keep = np.r_[np.ones(5), 0.0]
+    keep = np.r_[np.ones(5), 0.0] * ERROR_SCALE[arm_kind]
     spec = {
         "dh_errors": {k: (rng.normal(scale=3e-4, size=6) * keep).tolist()
                       for k in ("a_m", "d_m", "alpha_rad")},
-        "joint_offsets_rad": rng.normal(scale=4e-4, size=6).tolist(),
+        "joint_offsets_rad": (rng.normal(scale=4e-4, size=6) * ERROR_SCALE[arm_kind]).tolist(),
         "payload_kg": PAYLOAD_KG,
         "payload_cog_m": list(payload_cog_m),
     }
-    if arm_kind == "errors":
+    if arm_kind != "no_compliance":
         spec["stiffness_nm_per_rad"] = STIFFNESS_NM_PER_RAD
     return spec
 
