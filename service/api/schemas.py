@@ -140,6 +140,16 @@ class Correlations(_Open):
     matrix: list[FiniteList] = Field(description="their correlation matrix (-1..1)")
 
 
+class IntrinsicsUnderKinematics(_Open):
+    kept: Literal["given", "refined"] = Field(
+        description="the intrinsics kept with the arm modelled (given: the transform-only "
+                    "solve's refinement had absorbed the arm's error)")
+    likelihood_ratio: Number = Field(None, description="refined against given, both with the "
+                                                       "arm modelled, under one noise model")
+    dof: int | None = Field(None, description="the refined intrinsics' count")
+    reason: str | None = None
+
+
 class TaskVolumeOut(_Open):
     box_min_m: FiniteList = Field(description="the box's low corner in the base frame [m]")
     box_max_m: FiniteList = Field(description="its high corner [m]")
@@ -189,6 +199,9 @@ class KinematicsBlock(_Open):
     noise: dict[str, Number] | None = Field(
         None, description="the noise scales estimated with the model (pixel_px, "
                           "robot_rotation_deg, robot_translation_mm)")
+    intrinsics: IntrinsicsUnderKinematics | None = Field(
+        None, description="only when the transform-only solve refined the intrinsics: the "
+                          "same choice made again with the arm modelled")
     task: TaskVolumeOut | None = Field(None, description="the working volume (when used)")
     task_from: Literal["given", "samples"] | None = None
     predicted_touch_error_mm: dict[str, Number | int] | None = Field(
