@@ -56,6 +56,8 @@ ARMS = ("errors", "large", "no_compliance", "exact")
 """The physical arms: the issue's (``errors``), the same with twice the DH errors and
 joint offsets (``large``), without compliance, and the controller's kinematics."""
 ERROR_SCALE = {"errors": 1.0, "large": 2.0, "no_compliance": 1.0}
+"""Each arm's error size against the issue's; its declared absolute accuracy (the
+kinematic model's prior) is 0.3 mm times this."""
 DEBUG = False
 FLANGE_ERRORS = False
 """DH errors on the flange link (6) are TCP errors: they move the tool and the
@@ -145,15 +147,16 @@ def run_scene(setup, arm_kind, seed, n_stations=25):
     scene.problem.task = TaskVolume(box[0], box[1], [[np.pi, 0.0, 0.0]],
                                     TCP_M, q_ref=SEED_JOINTS_RAD["eye_in_hand"])
     t0 = time.time()
-    today = calibrate(scene.problem, SolveOptions(kinematics="off", robot_accuracy_mm=0.3))
+    accuracy_mm = 0.3 * ERROR_SCALE.get(arm_kind, 1.0)  # the arm's declared accuracy
+    today = calibrate(scene.problem, SolveOptions(kinematics="off", robot_accuracy_mm=accuracy_mm))
     t1 = time.time()
-    kin = calibrate(scene.problem, SolveOptions(kinematics="auto", robot_accuracy_mm=0.3))
+    kin = calibrate(scene.problem, SolveOptions(kinematics="auto", robot_accuracy_mm=accuracy_mm))
     t2 = time.time()
     obs_q = q[rng.integers(0, len(q), len(objs))]
     extra = {}
     if "field" in COLS:
         extra["field"] = calibrate(scene.problem, SolveOptions(
-            kinematics="off", robot_accuracy_mm=0.3, robot_error="field")).X
+            kinematics="off", robot_accuracy_mm=accuracy_mm, robot_error="field")).X
     row = evaluate(setup, model, arm, phys.fk, X, objs, obs_q, today.X, kin.X,
                    kin.kinematics or {}, SEED_JOINTS_RAD["eye_in_hand"], extra)
     row["solve_s"] = (t1 - t0, t2 - t1)

@@ -114,6 +114,7 @@ def run_sim(setup: str, arm_kind: str, seed: int, time_scale: float, tmp: Path) 
     doc["sim"]["time_scale"] = float(time_scale)
     doc["sim"]["seed"] = int(seed)
     doc["robot"]["payload_kg"] = PAYLOAD_KG
+    doc["robot"]["absolute_accuracy_mm"] = 0.3 * ERROR_SCALE.get(arm_kind, 1.0)
     doc["robot"]["payload_cog_m"] = list(cog)
     doc["robot"]["host"] = free_loopback_host()
     doc["solve"]["kinematics"] = KINEMATICS
