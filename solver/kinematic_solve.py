@@ -176,10 +176,12 @@ def _fit_choosing_intrinsics(kp: KinematicProblem, mode: str, given: Intrinsics,
     at_common = fit_kinematics(kp_refined, mode, noise=noise)
     dof = len(intrinsics_prior_sigma(given))
     lr = float(kr.cost - at_common.cost)
-    keep = lr > float(chi2.ppf(1.0 - INTRINSICS_TEST_LEVEL, dof))
+    threshold = float(chi2.ppf(1.0 - INTRINSICS_TEST_LEVEL, dof))
+    keep = lr > threshold
     choice = {"kept": "refined" if keep else "given", "likelihood_ratio": lr, "dof": dof,
-              "reason": (f"likelihood ratio {lr:.1f} on {dof} intrinsics with the arm modelled "
-                         f"({'>' if keep else '<='} the {INTRINSICS_TEST_LEVEL:g} level): "
+              "reason": (f"likelihood ratio of the refined intrinsics with the arm modelled "
+                         f"{lr:.1f}, {'above' if keep else 'not above'} {threshold:.1f} "
+                         f"(chi-square, {dof} dof, level {INTRINSICS_TEST_LEVEL:g}): "
                          + ("the refined intrinsics fit better" if keep else
                             "the arm's error, not the lens, explained the misfit; "
                             "the given intrinsics are kept"))}

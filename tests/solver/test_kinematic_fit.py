@@ -167,3 +167,10 @@ def test_the_camera_pose_in_the_physical_arm_is_not_biased_by_refined_intrinsics
     scene, _, auto = arm_error_read_as_lens_error
     X_physical = np.array(auto.kinematics["T_flange_camera"])
     assert np.linalg.norm(X_physical[:3, 3] - scene.X_true[:3, 3]) < 0.3e-3  # 1 mm before
+
+
+def test_the_intrinsics_are_chosen_again_at_the_transform_only_choices_level():
+    from solver import calibrate as transform_only
+    from solver import kinematic_solve
+
+    assert kinematic_solve.INTRINSICS_TEST_LEVEL == transform_only.INTRINSICS_TEST_LEVEL
