@@ -637,6 +637,9 @@ class JobManager:
                 return ("already", waiting.stage) if named else ("none", None)
             if not named:
                 return "other", waiting.stage
+            # the job runs from its approval on: written here, before the run can go on to
+            # ask for its next stage, so an approving client reads "running" at once
+            self._write(job_id, lambda: self.store.update_job(job_id, state="running"))
             waiting.by = by
             waiting.event.set()
             return "approved", waiting.stage

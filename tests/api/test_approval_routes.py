@@ -154,18 +154,36 @@ def test_a_stage_is_approved_once_the_second_client_is_told_no(staged):
     waiting_at(staged, job_id, "plan")  # and the second's no did not approve the plan
 
 
-def test_a_stage_approved_an_instant_before_is_409_saying_so(staged, monkeypatch):
-    job_id = staged.start({"confirm": True})
-    waiting_at(staged, job_id, "bootstrap")
-    store, release = staged.jobs.store, threading.Event()
+def hold_the_run_after_approval(cell: Cell, monkeypatch) -> threading.Event:
+    """Hold the job's own thread at its first "running" write after an approval (the run
+    has not gone on yet) until the returned event is set."""
+    store, release = cell.jobs.store, threading.Event()
     update = store.update_job
 
-    def held(jid, **fields):  # the run has not gone on yet after the first approval
-        if fields.get("state") == "running":
+    def held(jid, **fields):
+        if (fields.get("state") == "running"
+                and threading.current_thread().name.startswith("handeye-job-")):
             release.wait(10)
         return update(jid, **fields)
 
     monkeypatch.setattr(store, "update_job", held)
+    return release
+
+
+def test_an_approving_client_reads_running_before_the_run_goes_on(staged, monkeypatch):
+    job_id = staged.start({"confirm": True})
+    waiting_at(staged, job_id, "bootstrap")
+    release = hold_the_run_after_approval(staged, monkeypatch)
+    r = staged.client.post(f"/calibrations/{job_id}/approve", json={"stage": "bootstrap"})
+    release.set()
+    assert r.status_code == 200 and r.json()["state"] == "running"
+    waiting_at(staged, job_id, "plan")
+
+
+def test_a_stage_approved_an_instant_before_is_409_saying_so(staged, monkeypatch):
+    job_id = staged.start({"confirm": True})
+    waiting_at(staged, job_id, "bootstrap")
+    release = hold_the_run_after_approval(staged, monkeypatch)
     assert staged.jobs.approve(job_id, "bootstrap") == ("approved", "bootstrap")
     r = staged.client.post(f"/calibrations/{job_id}/approve", json={"stage": "bootstrap"})
     release.set()
