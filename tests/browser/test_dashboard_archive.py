@@ -32,11 +32,12 @@ def _archived_cell(tmp_path, bucket: str) -> ScriptedCell:
 
 
 def _run_seen(cell: ScriptedCell, want_state: str, run_says: str = "",
-              pill_says: str = "") -> dict:
+              pill_says: str = "", row_says: str = "") -> dict:
     """Open the dashboard, run one scripted calibration to its end (started through the API,
     the page follows it); what the page shows of its log once it says ``want_state`` (and
-    its run view ``run_says`` and the header's pill ``pill_says``: the first upload attempt
-    fails a moment after the run ends, and the pill follows the service's health poll)."""
+    its run view ``run_says``, the history row ``row_says`` and the header's pill
+    ``pill_says``: the first upload attempt fails a moment after the run ends, and the
+    history and the pill follow their own polls)."""
     driver = new_driver(1400, 1400)
     try:
         open_with_token(driver, cell.url, TOKEN)
@@ -49,7 +50,7 @@ def _run_seen(cell: ScriptedCell, want_state: str, run_says: str = "",
         seen = wait_for(lambda: (s := driver.execute_script(SHOWN, job_id))["run_state"]
                         == want_state and s["row_state"] == want_state
                         and run_says in (s["run"] or "") and pill_says in (s["pill"] or "")
-                        and s, f"the log {want_state} in "
+                        and row_says in (s["row"] or "") and s, f"the log {want_state} in "
                         f"the run view and the history", WAIT_S)
         screenshot(driver, f"dashboard-archive-{want_state}")
         return {**seen, "job_id": job_id}
@@ -74,7 +75,7 @@ def test_a_run_log_waiting_for_an_archive_that_is_down_shows_why_and_the_backlog
 
     monkeypatch.setenv("AWS_ENDPOINT_URL", f"http://127.0.0.1:{free_port()}")
     seen = _run_seen(_archived_cell(tmp_path, s3_env), "pending", "failed attempt",
-                     "1 run log waits")
+                     "1 run log waits", row_says="(1 failed)")
     assert seen["run"].startswith(f"run log waits for its upload to s3://{s3_env}/runs/")
     assert "(1 failed attempt: " in seen["run"] and "store not reachable" in seen["run"]
     assert seen["row"] == "upload pending (1 failed)"
