@@ -66,9 +66,7 @@ class TaskVolume:
         axes = [lo + (hi - lo) * (np.arange(per_axis) + 0.5) / per_axis if hi > lo
                 else np.array([lo]) for lo, hi in zip(self.box_min_m, self.box_max_m,
                                                       strict=True)]
-        tips = np.array(np.meshgrid(*axes, indexing="ij")).reshape(3, -1).T
-        return [_flange_at_tip(rotvec_to_matrix(self.tool_rotvecs[k % len(self.tool_rotvecs)]),
-                               tip, self.tcp_m) for k, tip in enumerate(tips)]
+        return _poses_at_grid(self, axes)
 
 
 def task_of_samples(T_base_flange: list[Array]) -> TaskVolume:
@@ -144,17 +142,17 @@ def task_transform(setup: str, arm: ArmGeometry, theta: Array, X_physical: Array
                    sample_joints: Array, task: TaskVolume, per_axis: int = 3) -> TaskTransform:
     """The camera pose minimising the predicted touch error over the task volume.
 
-    For each task pose the tip target ``c`` the user must command (with the
-    task orientation) for the physical tip to land on the pose's tip is found
-    by fixed-point steps ``c += tip - physical_tip(ik(c))``, the controller's
-    IK seeded from ``task.q_ref`` (else the samples' joints) and the poses
-    solved before. The camera sees the tip at ``inv(X_physical) @ tip``
-    (eye-to-hand) or, from every one of the samples' stations as an observation
-    pose, at ``inv(F_phys(q_obs) X_physical) @ tip`` (eye-in-hand: where the arm
-    looks from matters as much as where it touches, since the arm's error at the
-    observation pose moves what the camera reports), and the user maps it with
-    the controller's pose ``fk(q_obs)``. The result is the rigid transform
-    fitting those pairs (:func:`kabsch`).
+    For each task pose the tip target ``c`` the user must command (with the task
+    orientation) for the physical tip to land on the pose's tip is found by fixed-point
+    steps ``c += tip - physical_tip(ik(c))``, the controller's IK seeded on
+    ``task.q_ref``'s branch (:func:`_ik_seed`; without it, the nearest of the samples'
+    joints and the poses solved before). The camera sees the tip at ``inv(X_physical) @
+    tip`` (eye-to-hand) or, from every one of the samples' stations as an observation
+    pose, at ``inv(F_phys(q_obs) X_physical) @ tip`` (eye-in-hand: where the arm looks
+    from matters as much as where it touches, since the arm's error at the observation
+    pose moves what the camera reports), and the user maps it with the controller's pose
+    ``fk(q_obs)``. The result is the rigid transform fitting those pairs
+    (:func:`kabsch`).
 
     Parameters
     ----------
@@ -285,15 +283,15 @@ def task_grid(task: TaskVolume, per_axis_xy: int = GRID_XY, per_axis_z: int = GR
     n = (per_axis_xy, per_axis_xy, per_axis_z)
     axes = [np.linspace(lo, hi, k if hi > lo else 1)
             for lo, hi, k in zip(task.box_min_m, task.box_max_m, n, strict=True)]
+    return _poses_at_grid(task, axes), axes[0], axes[1], axes[2]
+
+
+def _poses_at_grid(task: TaskVolume, axes: list[Array]) -> list[Array]:
+    """Flange poses (4x4) whose tips are the grid of ``axes`` (x slowest, z fastest), the
+    task's orientations taken in turn."""
     tips = np.array(np.meshgrid(*axes, indexing="ij")).reshape(3, -1).T
-    poses = []
-    for k, tip in enumerate(tips):
-        R = rotvec_to_matrix(task.tool_rotvecs[k % len(task.tool_rotvecs)])
-        T = np.eye(4)
-        T[:3, :3] = R
-        T[:3, 3] = tip - R @ task.tcp_m
-        poses.append(T)
-    return poses, axes[0], axes[1], axes[2]
+    return [_flange_at_tip(rotvec_to_matrix(task.tool_rotvecs[k % len(task.tool_rotvecs)]),
+                           tip, task.tcp_m) for k, tip in enumerate(tips)]
 
 
 def _flange_at_tip(R: Array, tip: Array, tcp_m: Array) -> Array:
@@ -310,10 +308,10 @@ def touch_error_map(setup: str, arm: ArmGeometry, theta: Array, theta_cov: Array
 
     For each grid tip ``p`` (orientation ``R``): the camera sees ``p`` through the
     physical arm's camera pose ``X_physical`` (eye-in-hand: from the calibration
-    stations taken in turn, as :func:`task_transform`); the user turns that point into
+    stations taken in turn, one per point); the user turns that point into
     a target with ``X_used`` (the result's camera pose) and the controller's pose at
-    the station; the controller's IK (seeded from ``task.q_ref``, else the nearest
-    station) gives the joints ``q``; the physical tip lands at ``F(q; theta) tcp``, and
+    the station; the controller's IK (seeded on ``task.q_ref``'s branch, else from the
+    nearest station) gives the joints ``q``; the physical tip lands at ``F(q; theta) tcp``, and
     ``systematic`` is its distance from ``p``. Through the corrected arm the tip lands
     on ``p`` in the model; ``corrected`` is the 1-sigma of the tip there,
     ``sqrt(trace(J Sigma J^T))`` with ``J`` the tip's derivative by the parameters at
