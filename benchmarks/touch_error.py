@@ -108,12 +108,6 @@ def _objects(setup, intr, X, box, rng, n=40):
     return np.array(out)
 
 
-def _ik(model, W, ref):
-    """The controller's IK solution on ``ref``'s branch nearest ``ref`` (the branch a
-    touch from ``ref`` keeps); None when out of reach."""
-    return ik_keeping_branch(model, W, ref)
-
-
 def _flange_for_tip(tip):
     W = np.eye(4)
     W[:3, :3] = R_DOWN
@@ -200,7 +194,7 @@ def evaluate(setup, model, arm, phys_fk, X, objs, obs_q, X_today, X_kin, block, 
         return (kfk(arm, obs_q[j][None])[0] @ Xa)[:3] @ np.r_[p, 1.0]
 
     def touch(target, j):
-        qq = _ik(model, _flange_for_tip(target), ref)
+        qq = ik_keeping_branch(model, _flange_for_tip(target), ref)  # a touch keeps the branch
         return None if qq is None else (phys_fk(qq)[0] @ np.r_[TCP_M, 1.0])[:3]
 
     def rms(errors):
@@ -241,7 +235,7 @@ def evaluate(setup, model, arm, phys_fk, X, objs, obs_q, X_today, X_kin, block, 
             else:
                 t_phys = (kfk(arm_est, obs_q[j][None], theta)[0] @ X_phys)[:3] @ np.r_[p, 1.0]
             cmd = correct_poses(arm_est, theta, _flange_for_tip(t_phys)[None], q_ref=ref)
-            qq = _ik(model, cmd.command[0], cmd.joints[0])
+            qq = ik_keeping_branch(model, cmd.command[0], cmd.joints[0])
             tip = (phys_fk(qq)[0] @ np.r_[TCP_M, 1.0])[:3]
             corrected.append(np.linalg.norm(tip - o))
     return {
